@@ -1,0 +1,52 @@
+"""Shape and dtype guards shared by both backends (they pass shapes and dtype kinds in)."""
+
+from __future__ import annotations
+
+from ._errors import DTypeError, ShapeError
+
+# dtype kinds as NumPy spells them: f float, i/u integer, c complex, b bool.
+_KIND_NAMES = {"i": "an integer", "u": "an unsigned integer", "c": "a complex", "b": "a bool"}
+
+
+def check_float(name: str, kind: str, dtype: object) -> None:
+    if kind != "f":
+        raise DTypeError(
+            f"{name}: expected a floating-point dtype (float16/bfloat16/float32/float64), "
+            f"got {_KIND_NAMES.get(kind, 'a non-float')} dtype {dtype}"
+        )
+
+
+def check_bool(name: str, kind: str, dtype: object) -> None:
+    if kind != "b":
+        raise DTypeError(f"{name}: expected a bool dtype (True where HDAO applies), got {dtype}")
+
+
+def image_size(name: str, shape: tuple[int, ...], lead: tuple[str, ...], channels: int) -> None:
+    """Check `shape` is lead dims + (channels, H, W) or lead + (H, W) when channels == 0."""
+    want = (*lead, *(("C",) if channels else ()), "H", "W")
+    if len(shape) != len(want):
+        raise ShapeError(
+            f"{name}: expected shape ({', '.join(want)})"
+            + (f" with C={channels}" if channels else "")
+            + f", got {tuple(shape)}"
+        )
+    if channels and shape[len(lead)] != channels:
+        raise ShapeError(
+            f"{name}: expected {channels} channel(s) at dim {len(lead)} "
+            f"(shape ({', '.join(want)})), got {tuple(shape)}"
+        )
+    if shape[-1] < 1 or shape[-2] < 1:
+        raise ShapeError(f"{name}: expected a non-empty image, got shape {tuple(shape)}")
+
+
+def same_size(name: str, shape: tuple[int, ...], ref_name: str, ref: tuple[int, ...]) -> None:
+    if tuple(shape) != tuple(ref):
+        raise ShapeError(
+            f"{name}: expected batch and spatial size {tuple(ref)} to match {ref_name}, "
+            f"got {tuple(shape)}"
+        )
+
+
+def compute_dtype_name(dtype_name: str) -> str:
+    """float64 stays float64; every other float (float16, bfloat16, float32) computes in float32."""
+    return "float64" if dtype_name == "float64" else "float32"

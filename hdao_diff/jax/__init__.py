@@ -1,0 +1,6 @@
+"""hdao-diff's JAX backend: unbatched (H, W) arrays, batched with `jax.vmap`, like equinox."""
+
+from ._depth import linearize_depth, resolve_msaa
+from ._hdao import hdao
+
+__all__ = ["hdao", "linearize_depth", "resolve_msaa"]

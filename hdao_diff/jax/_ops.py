@@ -1,0 +1,104 @@
+"""The JAX primitives the shared kernel (`hdao_diff._kernel`) is written over."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._checks import check_float, compute_dtype_name
+from .._errors import NonFiniteError, ShapeError
+from .._params import check_param_value
+
+xp = jnp
+
+
+def pad(x, p: int):
+    if p == 0:
+        return x
+    widths = [(0, 0)] * (x.ndim - 2) + [(p, p), (p, p)]
+    return jnp.pad(x, widths, mode="edge")
+
+
+def window(x_pad, p: int, dx, dy, h: int, w: int):
+    if isinstance(dx, int) and isinstance(dy, int):
+        return x_pad[..., p + dy : p + dy + h, p + dx : p + dx + w]
+    # traced offsets (inside lax.scan): a dynamic slice of the last two dims
+    lead = x_pad.ndim - 2
+    starts = (0,) * lead + (p + dy, p + dx)
+    return jax.lax.dynamic_slice(x_pad, starts, (*x_pad.shape[:lead], h, w))
+
+
+def stack(xs):
+    return jnp.stack(xs, axis=-3)
+
+
+sigmoid = jax.nn.sigmoid
+where = jnp.where
+isfinite = jnp.isfinite
+abs = jnp.abs  # noqa: A001
+sqrt = jnp.sqrt
+maximum = jnp.maximum
+
+
+def clip(x, lo, hi):
+    return jnp.clip(x, lo, hi)
+
+
+def as_float(b, like):
+    return b.astype(like.dtype)
+
+
+def weights(w, like):
+    return jnp.asarray(w, dtype=like.dtype).reshape(4, 1, 1)
+
+
+# --- entry helpers ---------------------------------------------------------------------------
+
+
+def kind(a) -> str:
+    return np.dtype(a.dtype).kind if a.dtype != jnp.bfloat16 else "f"
+
+
+def is_traced(a) -> bool:
+    return isinstance(a, jax.core.Tracer)
+
+
+def float_input(name: str, a, dtype=None):
+    if not hasattr(a, "dtype") or not hasattr(a, "shape"):
+        raise ShapeError(f"{name}: expected a JAX or NumPy array, got {type(a).__name__}")
+    check_float(name, kind(a), a.dtype)
+    if dtype is None:
+        dtype = compute_dtype_name(str(jnp.dtype(a.dtype)))
+        if dtype == "float64" and not jax.config.jax_enable_x64:
+            dtype = "float32"
+    return jnp.asarray(a, dtype=dtype)
+
+
+def no_nan(name: str, a, allow_neg_inf: bool = False):
+    """Eager: a typed error now. Traced (jit): an `eqx.error_if` that raises at run time."""
+    bad = jnp.isnan(a) if allow_neg_inf else jnp.isnan(a) | (a == -jnp.inf)
+    if is_traced(a):
+        return eqx.error_if(a, bad.any(), f"{name}: expected no NaN or -inf values")
+    if bool(bad.any()):
+        raise NonFiniteError(f"{name}: expected no NaN or -inf values, found {int(bad.sum())}")
+    return a
+
+
+def scalar(name: str, v, like):
+    if hasattr(v, "shape") and np.size(v) != 1:
+        raise ShapeError(f"{name}: expected a float or a 0-d array, got shape {np.shape(v)}")
+    a = jnp.asarray(v, dtype=like.dtype).reshape(())
+    if is_traced(a):
+        lo = {"reject_radius": 0.0}.get(name)
+        bad = ~jnp.isfinite(a)
+        if lo is not None:
+            bad = bad | (a <= lo)
+        elif name in ("accept_radius", "intensity"):
+            bad = bad | (a < 0)
+        elif name == "accept_angle":
+            bad = bad | (a < -1) | (a > 1)
+        return eqx.error_if(a, bad, f"{name}: out of range (see hdao_diff.check_param_value)")
+    check_param_value(name, float(a))
+    return a

@@ -1,0 +1,37 @@
+"""Depth encodings and MSAA resolve for torch tensors."""
+
+from __future__ import annotations
+
+import torch
+
+from .. import _depth
+from .._checks import image_size
+from .._params import MSAA_MODES, check_choice
+from . import _ops
+
+
+def linearize_depth(depth: torch.Tensor, near: float, far: float, kind: str) -> torch.Tensor:
+    """Camera-space Z from a depth buffer; the far-plane clear value becomes +inf (sky).
+
+    kind: "hardware" (0 at near, 1 at far), "reversed" (1 at near, 0 at far) or "linear" (the
+    buffer holds camera Z already). Any shape; float64 stays float64, other floats give float32.
+    """
+    d = _ops.float_input("depth", depth)
+    if _ops.eager():
+        _depth.check_depth_values(kind, _ops.xp.isnan(d).any(), d.min(), d.max(), near, far)
+    return _depth.linearize(_ops, d, near, far, kind)
+
+
+def resolve_msaa(z_samples: torch.Tensor, mode: str = "min") -> torch.Tensor:
+    """One camera Z per pixel from (B, S, H, W) samples: min (nearest), max (farthest), sample0."""
+    check_choice("mode", mode, MSAA_MODES)
+    if not isinstance(z_samples, torch.Tensor):
+        raise _ops.ShapeError(f"z_samples: expected a torch.Tensor, got {type(z_samples)}")
+    if z_samples.dim() != 4:
+        image_size("z_samples", tuple(z_samples.shape), ("B", "S"), 0)
+    z = _ops.float_input("z_samples", z_samples)
+    if mode == "min":
+        return z.amin(dim=1, keepdim=True)
+    if mode == "max":
+        return z.amax(dim=1, keepdim=True)
+    return z[:, :1]

@@ -1,0 +1,100 @@
+"""The torch primitives the shared kernel (`hdao_diff._kernel`) is written over."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .._checks import check_float, compute_dtype_name
+from .._errors import NonFiniteError, ShapeError
+from .._params import check_param_value
+
+xp = torch
+
+
+def pad(x: torch.Tensor, p: int) -> torch.Tensor:
+    """Clamp-to-edge padding of the last two dims (replicate accepts any pad size)."""
+    if p == 0:
+        return x
+    lead = x.shape[:-2]
+    y = F.pad(x.reshape(-1, 1, *x.shape[-2:]), (p, p, p, p), mode="replicate")
+    return y.reshape(*lead, *y.shape[-2:])
+
+
+def window(x_pad: torch.Tensor, p: int, dx: int, dy: int, h: int, w: int) -> torch.Tensor:
+    return x_pad[..., p + dy : p + dy + h, p + dx : p + dx + w]
+
+
+def stack(xs):
+    return torch.stack(xs, dim=-3)
+
+
+sigmoid = torch.sigmoid
+where = torch.where
+isfinite = torch.isfinite
+abs = torch.abs  # noqa: A001
+sqrt = torch.sqrt
+
+
+def clip(x, lo, hi):
+    return torch.clamp(x, lo, hi)
+
+
+def maximum(a, b):
+    return torch.maximum(a, b) if isinstance(b, torch.Tensor) else torch.clamp(a, min=b)
+
+
+def as_float(b: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    return b.to(like.dtype)
+
+
+def weights(w, like: torch.Tensor) -> torch.Tensor:
+    return torch.as_tensor(w, dtype=like.dtype, device=like.device).reshape(4, 1, 1)
+
+
+# --- entry helpers shared by the torch functions and the module ------------------------------
+
+
+def kind(t: torch.Tensor) -> str:
+    if t.dtype == torch.bool:
+        return "b"
+    if t.is_complex():
+        return "c"
+    if t.is_floating_point():
+        return "f"
+    return "i"
+
+
+def compute_dtype(t: torch.Tensor) -> torch.dtype:
+    return getattr(torch, compute_dtype_name(str(t.dtype).removeprefix("torch.")))
+
+
+def eager() -> bool:
+    """Value checks (NaN, parameter ranges) need host syncs and would break a compiled graph."""
+    return not torch.compiler.is_compiling()
+
+
+def float_input(name: str, t: object, dtype: torch.dtype | None = None) -> torch.Tensor:
+    if not isinstance(t, torch.Tensor):
+        raise ShapeError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
+    check_float(name, kind(t), t.dtype)
+    return t.to(dtype or compute_dtype(t))
+
+
+def no_nan(name: str, t: torch.Tensor, allow_neg_inf: bool = False) -> None:
+    if eager():
+        bad = torch.isnan(t) if allow_neg_inf else torch.isnan(t) | (t == -torch.inf)
+        if bool(bad.any()):
+            raise NonFiniteError(f"{name}: expected no NaN or -inf values, found {int(bad.sum())}")
+
+
+def scalar(name: str, v, like: torch.Tensor) -> torch.Tensor:
+    """A parameter as a 0-d tensor of the compute dtype; gradients flow through tensors."""
+    if isinstance(v, torch.Tensor):
+        if v.numel() != 1 or v.dim() > 1:
+            raise ShapeError(f"{name}: expected a Python float or a 0-d tensor, got shape "
+                             f"{tuple(v.shape)}")
+        if eager():
+            check_param_value(name, v.detach().reshape(()).item())
+        return v.reshape(()).to(dtype=like.dtype, device=like.device)
+    return torch.as_tensor(check_param_value(name, v), dtype=like.dtype, device=like.device)

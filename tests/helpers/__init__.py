@@ -1,0 +1,1 @@
+"""Test helpers: a slow, independent NumPy reference of HDAO and small synthetic depth buffers."""
