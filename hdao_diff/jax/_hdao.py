@@ -41,13 +41,14 @@ def hdao(
     normal_scale: float | Float[ArrayLike, ""] = DEFAULTS["normal_scale"],
     accept_angle: float | Float[ArrayLike, ""] = DEFAULTS["accept_angle"],
     mask: Bool[ArrayLike, "H W"] | None = None,
-    temperature: float | None = None,
+    temperature: float | Float[ArrayLike, ""] | None = None,
 ) -> Float[Array, "H W"]:
     """HDAO ambient occlusion of one (H, W) camera-Z image; see `hdao_diff.torch.hdao` for the
     meaning of every argument (the same, unbatched: normals (3, H, W), mask (H, W)).
 
     NaN checks and parameter range checks are Python errors on concrete arrays and
-    `eqx.error_if` run-time errors under `jit`.
+    `eqx.error_if` run-time errors under `jit`. Unlike torch, `temperature` may also be a traced
+    scalar, so a temperature schedule (the fit's continuation) reuses one compiled function.
     """
     if not hasattr(z, "shape"):
         raise _ops.ShapeError(f"z: expected a JAX or NumPy array, got {type(z).__name__}")
@@ -55,7 +56,10 @@ def hdao(
     z = _ops.float_input("z", z)
     z = _ops.no_nan("z", z)
     h, w = z.shape
-    t = check_temperature(temperature)
+    if _ops.is_traced(temperature):
+        t = _ops.positive(jnp.asarray(temperature, dtype=z.dtype), "temperature")
+    else:
+        t = check_temperature(temperature)
     rec = recipe(quality, check_kernel_scale(kernel_scale, w, h))
     reject = _ops.scalar("reject_radius", reject_radius, z)
     accept = _ops.scalar("accept_radius", accept_radius, z)

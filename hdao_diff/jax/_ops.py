@@ -102,3 +102,8 @@ def scalar(name: str, v, like):
         return eqx.error_if(a, bad, f"{name}: out of range (see hdao_diff.check_param_value)")
     check_param_value(name, float(a))
     return a
+
+
+def positive(a, name: str):
+    """A traced scalar that must be finite and > 0 (run-time error under jit)."""
+    return eqx.error_if(a, ~(jnp.isfinite(a) & (a > 0)), f"{name}: expected a finite value > 0")
