@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,7 +36,7 @@ GRID_RANGES = {
 }
 
 
-def make_solver(name: str, rtol: float = 1e-4, atol: float = 1e-6):
+def make_solver(name: str, rtol: float = 1e-3, atol: float = 1e-6):
     if name == "lm":
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     if name == "gn":
@@ -102,120 +102,139 @@ def _result_name(result: Any) -> str:
 
 
 def start_params(names: Sequence[str], start: Mapping[str, float] | None = None) -> dict:
-    p = {n: float((start or {}).get(n, DEFAULTS[n])) for n in names}
-    return p
+    return {n: float((start or {}).get(n, DEFAULTS[n])) for n in names}
 
 
-def fit_at_scale(
-    targets: Sequence[Target],
-    kernel_scale: tuple[float, float],
-    *,
-    quality: int = 4,
-    solver: str = "lm",
-    temperatures: Sequence[float] = TEMPERATURES,
-    max_steps: int = 40,
-    start: Mapping[str, float] | None = None,
-    progress: bool | None = None,
-) -> FitResult:
-    """Temperature continuation at one kernel scale: each stage warm-starts from the last.
+class _Solve:
+    """One compiled solve per kernel scale; the temperature is a traced argument, so every
+    stage of the continuation reuses the same compilation."""
 
-    The reported error is always hard mode (the exact shader). The final parameters are those
-    of the stage with the lowest hard MSE, so a solver that wanders off (Gauss-Newton from a
-    poor start can report success while diverging) never ships something worse than its input.
-    """
-    names = param_names(targets)
-    k = len(names)
-    p0 = start_params(names, start)
-    u0 = to_unconstrained(p0)
-    y0 = jnp.asarray([u0[n] for n in names], jnp.float32)
-    slv = make_solver(solver)
+    def __init__(self, targets, names, kernel_scale, quality, solver, max_steps):
+        self.targets, self.names = targets, names
+        self.kernel_scale, self.quality, self.solver = tuple(kernel_scale), quality, solver
+        slv = make_solver(solver)
+        bfgs = solver == "bfgs"
 
-    def fn(y, temperature):
-        r = residuals(y, targets, names, kernel_scale, quality, temperature)
-        return jnp.sum(r * r) if solver == "bfgs" else r
+        def fn(y, temperature):
+            r = residuals(y, targets, names, self.kernel_scale, quality, temperature)
+            return jnp.sum(r * r) if bfgs else r
 
-    @eqx.filter_jit
-    def solve(y, temperature):
-        run = optx.minimise if solver == "bfgs" else optx.least_squares
-        sol = run(fn, slv, y, args=temperature, max_steps=max_steps, throw=False)
-        r = fn(sol.value, temperature)
-        loss = r if solver == "bfgs" else jnp.sum(r * r)
-        return sol.value, sol.result, sol.stats["num_steps"], loss
+        @eqx.filter_jit
+        def run(y, temperature):
+            go = optx.minimise if bfgs else optx.least_squares
+            sol = go(fn, slv, y, args=temperature, max_steps=max_steps, throw=False)
+            r = fn(sol.value, temperature)
+            return sol.value, sol.result, sol.stats["num_steps"], r if bfgs else jnp.sum(r * r)
 
-    t0 = time.perf_counter()
-    mse_default = float(np.mean(hard_mse(targets, p0, kernel_scale, quality)))
-    best = (mse_default, y0, -1)
-    stages: list[Stage] = []
-    steps = 0
-    y = y0
-    last_result = "successful"
-    bar = tqdm(temperatures, desc=f"fit scale {kernel_scale[0]:g}", disable=progress is False,
-               leave=False)
-    for i, temp in enumerate(bar):
-        y_new, result, n, loss = solve(y, jnp.float32(temp))
-        n = int(n)
-        steps += n
-        last_result = _result_name(result)
-        finite = bool(jnp.all(jnp.isfinite(y_new))) and bool(jnp.isfinite(loss))
-        if not finite:
-            stages.append(Stage(temp, n, float("nan"), float("nan"), "non_finite"))
-            last_result = "non_finite"
-            break
-        y = y_new
-        p = {n_: float(v) for n_, v in unpack(y, names).items()}
-        mse = float(np.mean(hard_mse(targets, p, kernel_scale, quality)))
-        stages.append(Stage(temp, n, float(loss), mse, last_result))
-        bar.set_postfix(T=temp, hard_mse=f"{mse:.5f}")
-        if mse < best[0]:
-            best = (mse, y, i)
-    bar.close()
-    seconds = time.perf_counter() - t0
-    params = {n_: float(v) for n_, v in unpack(best[1], names).items()}
-    mse_views = hard_mse(targets, params, kernel_scale, quality)
-    # Running out of steps in a stage is expected (the next stage continues); only a
-    # non-finite or broken solve is a failure.
-    ok = last_result in ("successful", "nonlinear_max_steps_reached") and all(
-        math.isfinite(v) for v in params.values()
-    )
-    return FitResult(
-        params=params,
-        kernel_scale=tuple(kernel_scale),
-        quality=quality,
-        solver=solver,
-        mse_default=mse_default,
-        mse_fitted=float(np.mean(mse_views)),
-        mse_views=mse_views,
-        steps=steps,
-        # a forward counts 1, a Jacobian over k parameters k + 1: one linearisation per step,
-        # plus the hard-mode check after each stage and the default's score
-        evaluations=steps * (k + 1) + len(stages) + 1,
-        seconds=seconds,
-        solver_result=last_result,
-        ok=ok,
-        stages=stages,
-    )
+        self.run = run
+
+    def hard(self, y) -> float:
+        p = {n: float(v) for n, v in unpack(y, self.names).items()}
+        return float(np.mean(hard_mse(self.targets, p, self.kernel_scale, self.quality)))
+
+    def stages(self, y, temperatures, progress=None):
+        """Run the continuation from `y`; returns (stages, steps, last result, ys per stage)."""
+        out, ys, steps, last = [], [], 0, "successful"
+        bar = tqdm(temperatures, desc=f"fit scale {self.kernel_scale[0]:g}",
+                   disable=progress is False, leave=False)
+        for temp in bar:
+            y_new, result, n, loss = self.run(y, jnp.float32(temp))
+            n = int(n)
+            steps += n
+            last = _result_name(result)
+            if not (bool(jnp.all(jnp.isfinite(y_new))) and bool(jnp.isfinite(loss))):
+                out.append(Stage(temp, n, float("nan"), float("nan"), "non_finite"))
+                last = "non_finite"
+                break
+            y = y_new
+            mse = self.hard(y)
+            out.append(Stage(temp, n, float(loss), mse, last))
+            ys.append(y)
+            bar.set_postfix(T=temp, hard_mse=f"{mse:.5f}")
+        bar.close()
+        return out, steps, last, ys
 
 
 def fit(
     targets: Sequence[Target],
     kernel_scales: Sequence[tuple[float, float]],
-    **kwargs: Any,
+    *,
+    quality: int = 4,
+    solver: str = "lm",
+    temperatures: Sequence[float] = TEMPERATURES,
+    screen: int = 2,
+    max_steps: int = 10,
+    start: Mapping[str, float] | None = None,
+    progress: bool | None = None,
 ) -> FitResult:
-    """Fit at each candidate kernel scale; keep the one with the lowest hard MSE."""
+    """Temperature continuation with an outer kernel-scale search.
+
+    Every candidate scale runs the first `screen` stages of the continuation; the scale with
+    the lowest hard MSE then runs the remaining stages, each warm-started from the last. The
+    reported error is always hard mode (the exact shader), and the parameters returned are
+    those of the stage with the lowest hard MSE (the start included), so a solver that wanders
+    off (Gauss-Newton from a poor start can report success while diverging) never ships
+    something worse than its input.
+    """
     if not kernel_scales:
         raise ParameterError("kernel_scales: expected at least one (sx, sy) candidate")
-    results = [fit_at_scale(targets, tuple(s), **kwargs) for s in kernel_scales]
-    good = [r for r in results if r.ok] or results
-    best = min(good, key=lambda r: r.mse_fitted)
-    best.searched = [
-        {"kernel_scale": list(r.kernel_scale), "mse_default": r.mse_default,
-         "mse_fitted": r.mse_fitted, "ok": r.ok, "steps": r.steps}
-        for r in results
+    names = param_names(targets)
+    k = len(names)
+    p0 = start_params(names, start)
+    u0 = to_unconstrained(p0)
+    y0 = jnp.asarray([u0[n] for n in names], jnp.float32)
+    t0 = time.perf_counter()
+    screen = max(1, min(screen, len(temperatures)))
+    runs = []
+    for ks in kernel_scales:
+        sv = _Solve(targets, names, ks, quality, solver, max_steps)
+        mse0 = sv.hard(y0)
+        st, steps, last, ys = sv.stages(y0, temperatures[:screen], progress)
+        runs.append(dict(sv=sv, mse0=mse0, stages=st, steps=steps, last=last, ys=ys))
+    finite = [r for r in runs if r["ys"] and r["last"] != "non_finite"] or runs
+    best = min(finite, key=lambda r: r["stages"][-1].hard_mse if r["ys"] else math.inf)
+    if best["ys"] and best["last"] != "non_finite" and len(temperatures) > screen:
+        st, steps, last, ys = best["sv"].stages(best["ys"][-1], temperatures[screen:], progress)
+        best["stages"] += st
+        best["steps"] += steps
+        best["last"] = last
+        best["ys"] += ys
+    candidates = [(best["mse0"], y0)] + [
+        (s.hard_mse, y) for s, y in zip(best["stages"], best["ys"], strict=False)
     ]
-    best.evaluations = sum(r.evaluations for r in results)
-    best.seconds = sum(r.seconds for r in results)
-    best.steps = sum(r.steps for r in results)
-    return best
+    _, y_best = min(candidates, key=lambda c: c[0])
+    params = {n: float(v) for n, v in unpack(y_best, names).items()}
+    sv = best["sv"]
+    mse_views = hard_mse(targets, params, sv.kernel_scale, quality)
+    steps = sum(r["steps"] for r in runs)
+    n_stages = sum(len(r["stages"]) for r in runs)
+    ok = best["last"] in ("successful", "nonlinear_max_steps_reached") and all(
+        math.isfinite(v) for v in params.values()
+    )
+    return FitResult(
+        params=params,
+        kernel_scale=sv.kernel_scale,
+        quality=quality,
+        solver=solver,
+        mse_default=best["mse0"],
+        mse_fitted=float(np.mean(mse_views)),
+        mse_views=mse_views,
+        steps=steps,
+        # a forward counts 1 and a Jacobian over k parameters k + 1: one linearisation per
+        # step, plus one hard evaluation per stage and per candidate's start
+        evaluations=steps * (k + 1) + n_stages + len(runs),
+        seconds=time.perf_counter() - t0,
+        # running out of steps inside a stage is expected (the next stage continues)
+        solver_result=best["last"],
+        ok=ok,
+        stages=best["stages"],
+        searched=[
+            {"kernel_scale": list(r["sv"].kernel_scale), "mse_default": r["mse0"],
+             "mse_screened": r["stages"][-1].hard_mse if r["stages"] else None,
+             "steps": r["steps"]}
+            for r in runs
+        ],
+    )
 
 
 # ------------------------------------------------------------------------ grid baseline

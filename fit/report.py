@@ -1,0 +1,104 @@
+"""Reports of a fit: error metrics, the printed comparison table, and report.png."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from hdao_diff import PARAM_NAMES
+
+from .objective import Target, view_ao
+
+
+def metrics(t: Target, ao: np.ndarray) -> dict[str, float]:
+    """Hard-mode MSE, PSNR and SSIM (kornia, 11x11 Gaussian window) over counted pixels."""
+    import kornia
+    import torch
+
+    err = (ao - t.ao)[t.counted].astype(np.float64)
+    mse = float(np.mean(err**2))
+    a = torch.from_numpy(np.ascontiguousarray(ao, np.float32))[None, None]
+    b = torch.from_numpy(np.ascontiguousarray(t.ao, np.float32))[None, None]
+    ssim_map = kornia.metrics.ssim(a, b, window_size=11, max_val=1.0)[0, 0].numpy()
+    return {
+        "mse": mse,
+        "psnr": 10.0 * math.log10(1.0 / mse) if mse > 0 else math.inf,
+        "ssim": float(ssim_map[t.counted].mean()),
+    }
+
+
+def evaluate(
+    targets: Sequence[Target], params: Mapping[str, float], kernel_scale, quality: int
+) -> tuple[list[np.ndarray], dict[str, float]]:
+    """Hard AO images per view and the metrics averaged over views."""
+    images = [np.asarray(view_ao(t, params, kernel_scale, quality)) for t in targets]
+    per = [metrics(t, im) for t, im in zip(targets, images, strict=True)]
+    mean = {k: float(np.mean([m[k] for m in per])) for k in per[0]}
+    return images, mean
+
+
+def table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """A fixed-width comparison table: one row per method."""
+    names = [n for n in PARAM_NAMES if any(n in r["params"] for r in rows)]
+    head = ["method", *names, "hard MSE", "PSNR", "SSIM", "steps", "evals", "seconds"]
+    lines = []
+    for r in rows:
+        vals = [r["method"], *[f"{r['params'][n]:.5g}" if n in r["params"] else "-" for n in names]]
+        vals += [f"{r['mse']:.6f}", f"{r['psnr']:.2f}", f"{r['ssim']:.4f}"]
+        vals += [str(r.get("steps", "-")), str(r.get("evaluations", "-"))]
+        vals += [f"{r['seconds']:.1f}" if "seconds" in r else "-"]
+        lines.append(vals)
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *lines, strict=True)]
+    fmt = lambda row: "  ".join(str(x).rjust(w) for x, w in zip(row, widths, strict=True))
+    return "\n".join([fmt(head), fmt(["-" * w for w in widths]), *map(fmt, lines)])
+
+
+def save_report_png(
+    path: str | os.PathLike[str],
+    targets: Sequence[Target],
+    default: Sequence[np.ndarray],
+    fitted: Sequence[np.ndarray],
+    title: str = "",
+) -> None:
+    """Ground truth, HDAO default, HDAO fitted and both error maps: one row per view."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(targets)
+    fig, axes = plt.subplots(n, 5, figsize=(15, 3.2 * n), squeeze=False)
+    for i, t in enumerate(targets):
+        err_d = np.where(t.counted, np.abs(default[i] - t.ao), np.nan)
+        err_f = np.where(t.counted, np.abs(fitted[i] - t.ao), np.nan)
+        vmax = float(np.nanmax([np.nanmax(err_d), np.nanmax(err_f), 1e-6]))
+        panels = [
+            (t.ao, "ground truth", "gray", 1.0),
+            (default[i], "HDAO default", "gray", 1.0),
+            (fitted[i], "HDAO fitted", "gray", 1.0),
+            (err_d, f"|error| default (MSE {np.nanmean(err_d**2):.4f})", "magma", vmax),
+            (err_f, f"|error| fitted (MSE {np.nanmean(err_f**2):.4f})", "magma", vmax),
+        ]
+        for ax, (img, label, cmap, vm) in zip(axes[i], panels, strict=True):
+            im = ax.imshow(img, cmap=cmap, vmin=0.0, vmax=vm, interpolation="nearest")
+            ax.set_title(f"{t.name}: {label}" if label == "ground truth" else label, fontsize=9)
+            ax.axis("off")
+            if cmap == "magma":
+                fig.colorbar(im, ax=ax, fraction=0.046)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    atomic_savefig(fig, path)
+    plt.close(fig)
+
+
+def atomic_savefig(fig: Any, path: str | os.PathLike[str], dpi: int = 100) -> None:
+    """Write a figure through a temp file + rename, so a crash never leaves half a PNG."""
+    from .exr import atomic_path
+
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
