@@ -17,6 +17,14 @@ from ._params import (
     from_unconstrained,
     to_unconstrained,
 )
+from ._params_file import (
+    OPTIONAL_KEYS,
+    REPORT_KEYS,
+    REQUIRED_KEYS,
+    load_params,
+    rescale_kernel_scale,
+    save_params,
+)
 from ._pattern import (
     LANES,
     MSAA_POSITIONS,
@@ -40,8 +48,11 @@ __all__ = [
     "MSAA_POSITIONS",
     "NORMAL_PAIRS",
     "NORMAL_PARAMS",
+    "OPTIONAL_KEYS",
     "PARAM_NAMES",
     "QUALITIES",
+    "REPORT_KEYS",
+    "REQUIRED_KEYS",
     "RINGS",
     "TOTAL_WEIGHTS",
     "WEIGHTS",
@@ -56,6 +67,9 @@ __all__ = [
     "check_temperature",
     "default_kernel_scale",
     "from_unconstrained",
+    "load_params",
     "recipe",
+    "rescale_kernel_scale",
+    "save_params",
     "to_unconstrained",
 ]

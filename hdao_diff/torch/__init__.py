@@ -2,5 +2,6 @@
 
 from ._depth import linearize_depth, resolve_msaa
 from ._hdao import hdao
+from ._module import HDAO
 
-__all__ = ["hdao", "linearize_depth", "resolve_msaa"]
+__all__ = ["HDAO", "hdao", "linearize_depth", "resolve_msaa"]

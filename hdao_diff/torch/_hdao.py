@@ -8,7 +8,7 @@ from .. import _kernel
 from .._checks import check_bool, image_size, same_size
 from .._params import DEFAULTS, check_temperature
 from .._pattern import check_kernel_scale, recipe
-from . import _ops
+from . import _fused, _ops
 
 
 def hdao(
@@ -88,5 +88,6 @@ def hdao(
         accept_angle=p.get("accept_angle"),
         mask=m,
         temperature=t,
+        gather_loop=_fused.gather_loop,  # memory-lean backward, compiled on large images
     )
     return ao[:, None]

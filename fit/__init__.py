@@ -1,0 +1,6 @@
+"""hdao-diff's fitting application: Mitsuba ground truth, EXR storage and (later) the fits.
+
+Submodules are imported on demand (``fit.scenes``, ``fit.groundtruth``, ``fit.exr``,
+``fit.cli``); importing ``fit`` itself loads neither Mitsuba nor OpenEXR. Rendering goes through
+``fit._mitsuba.mitsuba()``, which points Dr.Jit at a usable libLLVM before Mitsuba loads.
+"""

@@ -1,0 +1,162 @@
+"""The `params.json` format that `hdao-fit` writes and the modules load (framework-free).
+
+Required: the three radii/intensity parameters, `quality`, `kernel_scale` [sx, sy] and the
+`resolution` [W, H] that kernel scale applies at. Optional (present when fitted with normals):
+`normal_scale`, `accept_angle`. Report keys are written by `hdao-fit` for people and ignored by
+loaders. Any other key is an error: a typo must not silently fall back to a default.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from ._errors import ParameterError
+from ._params import check_param_value
+from ._pattern import check_quality
+
+REQUIRED_KEYS: tuple[str, ...] = (
+    "reject_radius",
+    "accept_radius",
+    "intensity",
+    "quality",
+    "kernel_scale",
+    "resolution",
+)
+OPTIONAL_KEYS: tuple[str, ...] = ("normal_scale", "accept_angle")
+REPORT_KEYS: tuple[str, ...] = (
+    "mse_default",
+    "mse_fitted",
+    "mse_grid",
+    "evaluations",
+    "evaluations_grid",
+    "seconds",
+    "seconds_grid",
+    "solver_result",
+    "scenes",
+    "groundtruth",
+)
+_PARAM_KEYS = ("reject_radius", "accept_radius", "intensity", *OPTIONAL_KEYS)
+
+
+def check_pair(name: str, value: object, kind: type) -> list:
+    """A two-element JSON array of finite numbers (kind float) or positive ints (kind int)."""
+    if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__len__") or len(value) != 2:
+        raise ParameterError(f"{name}: expected a list of two numbers, got {value!r}")
+    out = []
+    for v in value:  # type: ignore[union-attr]
+        if isinstance(v, bool):
+            raise ParameterError(f"{name}: expected numbers, got {value!r}")
+        if kind is int:
+            # JSON writers may emit 256.0; accept integral floats, nothing else.
+            if not isinstance(v, (int, float)) or not float(v).is_integer() or v < 1:
+                raise ParameterError(f"{name}: expected two integers >= 1 ([W, H]), got {value!r}")
+            out.append(int(v))
+        else:
+            try:
+                f = float(v)  # type: ignore[arg-type]
+            except (TypeError, ValueError):
+                raise ParameterError(f"{name}: expected numbers, got {value!r}") from None
+            if not (math.isfinite(f) and f >= 0):
+                raise ParameterError(f"{name}: expected finite values >= 0, got {value!r}")
+            out.append(f)
+    return out
+
+
+def _read(source: str | os.PathLike | Mapping[str, Any]) -> Mapping[str, Any]:
+    if isinstance(source, Mapping):
+        return source
+    if not isinstance(source, (str, os.PathLike)):
+        raise ParameterError(
+            f"params: expected a path or a mapping, got {type(source).__name__}"
+        )
+    path = Path(source)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ParameterError(f"params: cannot read {path}: {e.strerror or e}") from e
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ParameterError(f"params: {path} is not valid JSON: {e}") from e
+    if not isinstance(data, dict):
+        raise ParameterError(f"params: {path} must hold a JSON object, got {type(data).__name__}")
+    return data
+
+
+def load_params(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]:
+    """Read and validate a `params.json` (a path, or an already-parsed mapping).
+
+    Returns the required keys and whichever optional keys are present, normalised: floats for the
+    parameters, an int `quality`, `kernel_scale` as [sx, sy] floats and `resolution` as [W, H]
+    ints. Report keys are dropped. Raises `ParameterError` naming the offending key.
+    """
+    data = _read(source)
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:
+        raise ParameterError(f"params: missing required key(s): {', '.join(missing)}")
+    known = set(REQUIRED_KEYS) | set(OPTIONAL_KEYS) | set(REPORT_KEYS)
+    unknown = sorted(str(k) for k in data if k not in known)
+    if unknown:
+        raise ParameterError(
+            f"params: unknown key(s): {', '.join(unknown)} (allowed: required "
+            f"{', '.join(REQUIRED_KEYS)}; optional {', '.join(OPTIONAL_KEYS)}; report keys)"
+        )
+    out: dict[str, Any] = {}
+    for k in _PARAM_KEYS:
+        if k in data:
+            if isinstance(data[k], bool):
+                raise ParameterError(f"{k}: expected a real number, got {data[k]!r}")
+            out[k] = check_param_value(k, data[k])
+    out["quality"] = check_quality(data["quality"])
+    out["kernel_scale"] = check_pair("kernel_scale", data["kernel_scale"], float)
+    out["resolution"] = check_pair("resolution", data["resolution"], int)
+    return {k: out[k] for k in (*REQUIRED_KEYS, *OPTIONAL_KEYS) if k in out}
+
+
+def save_params(path: str | os.PathLike, params: Mapping[str, Any]) -> None:
+    """Validate and write `params` as JSON, atomically (a temp file in the same folder, then
+    os.replace), so a reader never sees a half-written file. Report keys are written as given;
+    the file is strict JSON (NaN or inf in any value is an error)."""
+    clean = load_params(params)  # validation only: the same rules as every reader
+    out = dict(clean)
+    for k in REPORT_KEYS:
+        if k in params:
+            out[k] = params[k]
+    try:
+        text = json.dumps(out, indent=2, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as e:
+        raise ParameterError(f"params: cannot write as strict JSON: {e}") from e
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def rescale_kernel_scale(
+    kernel_scale: tuple[float, float] | list[float],
+    fitted_resolution: tuple[int, int] | list[int],
+    new_resolution: tuple[int, int] | list[int],
+) -> tuple[float, float]:
+    """The kernel scale at `new_resolution` [W', H'] for one chosen at `fitted_resolution` [W, H].
+
+    Per axis, (sx * W'/W, sy * H'/H), the shader's own convention (its default is W/1024,
+    H/768), so the footprint keeps its size relative to the screen; [1, 1] at [1024, 768] is the
+    shader's default at every size. At the same aspect ratio this is the uniform W'/W.
+    """
+    sx, sy = check_pair("kernel_scale", kernel_scale, float)
+    w, h = check_pair("resolution", fitted_resolution, int)
+    w2, h2 = check_pair("new resolution", new_resolution, int)
+    return (sx * w2 / w, sy * h2 / h)

@@ -1,0 +1,228 @@
+"""The fast torch path: the gather loop as a custom autograd Function that recomputes per gather.
+
+The shared kernel (`hdao_diff._kernel`) keeps everything around the gather loop (padding, normal
+normalisation and gate, finish); this module replaces only the loop, through the kernel's
+`gather_loop` hook. Plain autograd would keep every sigmoid of every lane (~GBs at 1024x768);
+here the forward keeps only its inputs and the backward recomputes gather by gather, with the
+derivative of the soft valley test written out (sigmoid' = s (1 - s)). Its scatter to the sample
+texels lands in the padded gradient buffer; the replicate pad's own backward (autograd, outside)
+folds the border back.
+
+One gather is one function of symbolic offsets, compiled once by torch.compile (inductor) for
+every gather, quality and image size: the unrolled 20-gather graph fuses better but compiles in
+about a minute per (quality, mode), the per-gather one in seconds. `HDAO_TORCH_COMPILE` picks:
+`auto` (default: compile for images of at least `COMPILE_MIN_PIXELS`, where it pays), `1`
+(always), `0` (never: the same functions run eagerly, still memory-lean).
+
+Double backward (create_graph=True, e.g. gradgradcheck) falls back to the plain kernel's loop
+under autograd: differentiable, but without the memory savings.
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+
+from .. import _kernel
+from .._pattern import LANES, Recipe
+from . import _ops
+
+#: Images smaller than this run eagerly under "auto": kernel launches, not arithmetic, dominate.
+COMPILE_MIN_PIXELS = 128 * 128
+# Offsets reach the compiled functions shifted by BIAS: dynamo specialises the ints 0 and 1,
+# which would compile separate copies for the gathers whose offsets are 0 or 1.
+_BIAS = 1 << 12
+
+
+def _win(x, p, dx, dy, h, w):
+    return x[..., p + dy : p + dy + h, p + dx : p + dx + w]
+
+
+def _fwd_gather(occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p):
+    """occ + this gather's weighted valleys; hard when ia is None. Offsets carry `_BIAS`."""
+    rx, ry = bx - _BIAS, by - _BIAS
+    h, w = zc.shape[-2], zc.shape[-1]
+
+    def pas(d):
+        if ia is None:
+            return ((d > a) & (d < r)).to(d.dtype)
+        return torch.sigmoid((d - a) * ia) * torch.sigmoid((r - d) * ir)
+
+    for i, (lx, ly) in enumerate(LANES):
+        oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
+        v = pas(zc - _win(zp, p, *oa, h, w)) * pas(zc - _win(zp, p, *ob, h, w))
+        if znp is not None:
+            v = v + pas(znc - _win(znp, p, *oa, h, w)) * pas(znc - _win(znp, p, *ob, h, w))
+        occ = occ + v * (_win(fp, p, *oa, h, w) * _win(fp, p, *ob, h, w)) * wts[i]
+    return occ
+
+
+def _pair_grads(c, dA, dB, a, r, ia, ir):
+    """One soft twin pair's derivatives, for upstream weight c (G * fin * fin * weight).
+
+    P(d) = s1 s2, s1 = sigmoid((d - a) ia), s2 = sigmoid((r - d) ir); the pair is P(dA) P(dB).
+    Returns d/d(dA), d/d(dB) and the per-pixel integrands of d/da, d/dr, d/dia, d/dir.
+    """
+    s1a, s2a = torch.sigmoid((dA - a) * ia), torch.sigmoid((r - dA) * ir)
+    s1b, s2b = torch.sigmoid((dB - a) * ia), torch.sigmoid((r - dB) * ir)
+    cv = c * (s1a * s2a) * (s1b * s2b)
+    q1a, q2a, q1b, q2b = 1.0 - s1a, 1.0 - s2a, 1.0 - s1b, 1.0 - s2b
+    gA = cv * (q1a * ia - q2a * ir)
+    gB = cv * (q1b * ia - q2b * ir)
+    g_a = cv * (q1a + q1b)  # times -ia
+    g_r = cv * (q2a + q2b)  # times ir
+    g_ia = cv * (q1a * (dA - a) + q1b * (dB - a))
+    g_ir = cv * (q2a * (r - dA) + q2b * (r - dB))
+    return gA, gB, g_a, g_r, g_ia, g_ir
+
+
+def _bwd_gather(G, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p):
+    """One soft gather's backward: per-lane sample grads (stacked), centre grads, scalar sums.
+
+    Returns (g_zc, g_znc or None, lanes (8, ...) for z_pad, lanes (8, ...) for zn_pad or None,
+    (4,) sums for (a, r, ia, ir)); lanes are ordered A0..A3 (quad at r), B0..B3 (its mirror).
+    """
+    rx, ry = bx - _BIAS, by - _BIAS
+    h, w = zc.shape[-2], zc.shape[-1]
+    g_zc = g_znc = 0.0
+    lz, ln = [None] * 8, [None] * 8
+    s_a = s_r = s_ia = s_ir = 0.0
+    for i, (lx, ly) in enumerate(LANES):
+        oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
+        c = G * (_win(fp, p, *oa, h, w) * _win(fp, p, *ob, h, w)) * wts[i]
+        paths = [(zc, zp, 0)] if znp is None else [(zc, zp, 0), (znc, znp, 1)]
+        for cen, pad_img, k in paths:
+            dA = cen - _win(pad_img, p, *oa, h, w)
+            dB = cen - _win(pad_img, p, *ob, h, w)
+            gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir)
+            lanes = lz if k == 0 else ln
+            lanes[i], lanes[4 + i] = -gA, -gB
+            if k == 0:
+                g_zc = g_zc + (gA + gB)
+            else:
+                g_znc = g_znc + (gA + gB)
+            s_a, s_r = s_a + g_a.sum(), s_r + g_r.sum()
+            s_ia, s_ir = s_ia + g_ia.sum(), s_ir + g_ir.sum()
+    sums = torch.stack([-ia * s_a, ir * s_r, s_ia, s_ir])
+    return (
+        g_zc,
+        None if znp is None else g_znc,
+        torch.stack(lz),
+        None if znp is None else torch.stack(ln),
+        sums,
+    )
+
+
+_compiled: dict[str, object] = {}
+
+
+def _compile_mode() -> str:
+    mode = os.environ.get("HDAO_TORCH_COMPILE", "auto").strip().lower()
+    return mode if mode in ("0", "1") else "auto"
+
+
+def _impl(name: str, fn, zc: torch.Tensor):
+    """The compiled version of fn when the policy asks for it and inductor works, else fn."""
+    mode = _compile_mode()
+    if (
+        mode == "0"
+        or torch.compiler.is_compiling()  # inside a user's torch.compile: let dynamo inline fn
+        or (mode == "auto" and zc.shape[-1] * zc.shape[-2] < COMPILE_MIN_PIXELS)
+        or _compiled.get("broken")
+    ):
+        return fn
+    if name not in _compiled:
+        _compiled[name] = torch.compile(fn, dynamic=True, fullgraph=True)
+    return _compiled[name]
+
+
+def _forward(rec: Recipe, zc, zp, fp, znc, znp, a, r, ia, ir):
+    """The summed gathers, no autograd graph."""
+    occ = torch.zeros_like(zc)
+    wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
+    impl = _impl("fwd", _fwd_gather, zc)
+    for g, (rx, ry) in enumerate(rec.gathers):
+        args = (occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, rec.pad)
+        occ = _run(impl, _fwd_gather, args)
+    return occ
+
+
+def _run(impl, fn, args):
+    if impl is fn:
+        return fn(*args)
+    try:
+        return impl(*args)
+    except Exception:  # e.g. no working C++ toolchain: the eager function gives the same values
+        _compiled["broken"] = True
+        return fn(*args)
+
+
+class _Gathers(torch.autograd.Function):
+    """occ = sum of the soft gathers; saves only its inputs, recomputes in backward."""
+
+    @staticmethod
+    def forward(ctx, rec, zc, zp, fp, znc, znp, a, r, ia, ir):
+        ctx.rec = rec
+        ctx.save_for_backward(zc, zp, fp, znc, znp, a, r, ia, ir)
+        return _forward(rec, zc, zp, fp, znc, znp, a, r, ia, ir)
+
+    @staticmethod
+    def backward(ctx, G):
+        rec = ctx.rec
+        zc, zp, fp, znc, znp, a, r, ia, ir = ctx.saved_tensors
+        if torch.is_grad_enabled():  # create_graph: differentiate the plain loop instead
+            return (None, *_plain_backward(rec, G, zc, zp, fp, znc, znp, a, r, ia, ir))
+        G = G.contiguous()
+        p, h, w = rec.pad, zc.shape[-2], zc.shape[-1]
+        need = ctx.needs_input_grad
+        g_zc = torch.zeros_like(zc)
+        g_zp = torch.zeros_like(zp) if need[2] else None
+        g_znc = torch.zeros_like(znc) if znp is not None else None
+        g_znp = torch.zeros_like(znp) if znp is not None and need[5] else None
+        sums = torch.zeros(4, dtype=zc.dtype, device=zc.device)
+        wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
+        impl = _impl("bwd", _bwd_gather, zc)
+        for g, (rx, ry) in enumerate(rec.gathers):
+            args = (G, zc, zp, fp, znc, znp, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, p)
+            dzc, dznc, lz, ln, s = _run(impl, _bwd_gather, args)
+            g_zc += dzc
+            sums += s
+            if g_znc is not None:
+                g_znc += dznc
+            for i, (lx, ly) in enumerate(LANES):
+                oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
+                for buf, lanes in ((g_zp, lz), (g_znp, ln)):
+                    if buf is not None:
+                        _win(buf, p, *oa, h, w).add_(lanes[i])
+                        _win(buf, p, *ob, h, w).add_(lanes[4 + i])
+        grads = [g_zc, g_zp, None, g_znc, g_znp, *sums.unbind()]
+        return (None, *[gr if n else None for gr, n in zip(grads, need[1:], strict=True)])
+
+
+def _plain_backward(rec, G, zc, zp, fp, znc, znp, a, r, ia, ir):
+    """Double-backward route: the shared kernel's loop under autograd, with create_graph."""
+    inputs = (zc, zp, fp, znc, znp, a, r, ia, ir)
+    pl = _kernel.Planes(h=zc.shape[-2], w=zc.shape[-1], pad=rec.pad, zc=zc, z_pad=zp,
+                        fin_pad=fp, zn_c=znc, zn_pad=znp)
+    occ = 0.0
+    for g, (rx, ry) in enumerate(rec.gathers):
+        occ = occ + _kernel.gather_term(_ops, pl, rx, ry, rec.weights[g], a, r, (ia, ir))
+    idx = [i for i, x in enumerate(inputs) if isinstance(x, torch.Tensor) and x.requires_grad]
+    got = torch.autograd.grad(occ, [inputs[i] for i in idx], G, create_graph=True,
+                              allow_unused=True)
+    out = [None] * len(inputs)
+    for i, gr in zip(idx, got, strict=True):
+        out[i] = gr
+    return out
+
+
+def gather_loop(ops, pl: _kernel.Planes, rec: Recipe, accept, reject, soft):
+    """The kernel's `gather_loop` hook: the summed gather terms, fast and memory-lean."""
+    ia, ir = soft if soft is not None else (None, None)
+    args = (pl.zc, pl.z_pad, pl.fin_pad, pl.zn_c, pl.zn_pad, accept, reject, ia, ir)
+    tensors = [x for x in args if isinstance(x, torch.Tensor)]
+    if soft is None or not (torch.is_grad_enabled() and any(x.requires_grad for x in tensors)):
+        with torch.no_grad():  # hard tests have zero derivative: no graph either way
+            return _forward(rec, *args)
+    return _Gathers.apply(rec, *args)
