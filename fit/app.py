@@ -30,7 +30,7 @@ def projected_radius_px(scene: Any, view: int, t: Target, radius: float) -> floa
     """The world AO radius in pixels at the view's median depth (pinhole, horizontal fov)."""
     fov = math.radians(scene.views[view].fov)
     focal_px = t.shape[1] / (2.0 * math.tan(fov / 2.0))
-    z = t.z[t.counted]
+    z = np.asarray(t.z)[np.asarray(t.counted)]
     return float(radius * focal_px / np.median(z))
 
 
@@ -47,7 +47,8 @@ def load_targets(
     progress: bool | None = None,
 ) -> tuple[list[Target], list[float], list[dict[str, Any]]]:
     """Render (or reuse from cache) every view of every scene; returns the targets, each view's
-    projected AO radius in pixels, and the ground-truth sidecars."""
+    projected AO radius in pixels, and the ground-truth sidecars (their `view_name` is the
+    EXR stem)."""
     from . import groundtruth
     from .scenes import get_scene
 
@@ -62,7 +63,8 @@ def load_targets(
             t = target_from_gbuffer(gb, effects, scene.stem(v), weighting=weighting)
             targets.append(t)
             radii.append(projected_radius_px(scene, v, t, float(gb.meta["radius"])))
-            sidecars.append({k: v_ for k, v_ in gb.meta.items() if k != "cached"})
+            meta = {k: v_ for k, v_ in gb.meta.items() if k != "cached"}
+            sidecars.append({**meta, "view_name": scene.stem(v)})
     return targets, radii, sidecars
 
 
@@ -148,6 +150,7 @@ def fit_targets(
     if not result.ok:
         raise RuntimeError(f"fit failed: solver result {result.solver_result}; nothing was written")
     names = param_names(targets)
+    view_names = [sc.get("view_name", f"view{i}") for i, sc in enumerate(sidecars)]
     default = {n: DEFAULTS[n] for n in names}
     ks = result.kernel_scale
     img_d, m_d = evaluate(targets, default, ks, quality)
@@ -198,6 +201,7 @@ def fit_targets(
         targets,
         img_d,
         img_f,
+        view_names,
         title=f"HDAO fit: {', '.join(scenes)}  quality {quality}  kernel scale {ks[0]:g}",
     )
     save_params(os.path.join(out, "params.json"), params)
@@ -210,7 +214,7 @@ def fit_targets(
             "kernel_scale_candidates": [list(c) for c in candidates],
             "searched": result.searched,
             "stages": [vars(s) for s in result.stages],
-            "views": [t.name for t in targets],
+            "views": view_names,
             "mse_views_fitted": result.mse_views,
             "seconds_total": time.perf_counter() - t_start,
         },

@@ -7,9 +7,9 @@ declared effects: depth always; normals, the MSAA resolve and the mask only wher
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,32 +25,46 @@ BASE_PARAMS = ("reject_radius", "accept_radius", "intensity")
 VAR_FLOOR = 1e-4
 
 
-@dataclass(frozen=True)
-class Target:
-    """One view to fit. Arrays are NumPy (H, W) float32 unless noted.
+class Target(eqx.Module):
+    """One view to fit: a pytree, so a solve can take it as a traced argument (one compile per
+    shape, whatever the data) and scenes with equal shapes can be stacked and `jax.vmap`ped.
 
-    z: camera Z the op sees (the MSAA resolve when the scene declares MSAA); +inf is sky.
+    z: (H, W) camera Z the op sees (the MSAA resolve when the scene declares MSAA); +inf is sky.
     ao: ground-truth AO. weight: per-pixel residual weight (0 on sky and masked pixels).
     normals: (3, H, W) or None. mask: bool (H, W), True where HDAO applies, or None.
+    effects: the declared effects (static: part of the compiled structure).
     """
 
-    name: str
-    z: np.ndarray
-    ao: np.ndarray
-    weight: np.ndarray
-    effects: Effects
-    normals: np.ndarray | None = None
-    mask: np.ndarray | None = None
-    meta: dict[str, Any] = field(default_factory=dict)
+    z: Any
+    ao: Any
+    weight: Any
+    normals: Any = None
+    mask: Any = None
+    effects: Effects = eqx.field(static=True, default=Effects())
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.z.shape  # type: ignore[return-value]
+        return tuple(self.z.shape[-2:])  # type: ignore[return-value]
 
     @property
-    def counted(self) -> np.ndarray:
+    def counted(self):
         """Pixels the error is measured on: valid (not sky) and unmasked."""
         return self.weight > 0
+
+
+def stack_targets(groups: Sequence[Sequence[Target]]) -> list[Target]:
+    """Per-view stacks over problems: [[a0, a1], [b0, b1]] -> [stack(a0, b0), stack(a1, b1)].
+    Shapes and effects must agree (`stackable`)."""
+    return [
+        jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *views)
+        for views in zip(*groups, strict=True)
+    ]
+
+
+def stackable(groups: Sequence[Sequence[Target]]) -> bool:
+    """True when every problem has the same views' shapes and effects (so one vmap serves)."""
+    sig = lambda g: [(t.shape, t.effects, t.normals is None, t.mask is None) for t in g]
+    return len({repr(sig(g)) for g in groups}) == 1
 
 
 def target_from_gbuffer(
@@ -89,14 +103,12 @@ def target_from_gbuffer(
     if not counted.any():
         raise ParameterError(f"{name}: no valid, unmasked pixel to fit")
     return Target(
-        name=name,
         z=z,
         ao=np.asarray(gb.ao, np.float32),
         weight=w.astype(np.float32),
-        effects=effects,
         normals=normals,
         mask=mask,
-        meta=dict(getattr(gb, "meta", {}) or {}),
+        effects=effects,
     )
 
 
@@ -155,8 +167,8 @@ def residuals(
     out = []
     for t in targets:
         ao = view_ao(t, p, kernel_scale, quality, temperature)
-        scale = np.float32(1.0 / np.sqrt(t.counted.sum() * len(targets)))
-        out.append(((ao - t.ao) * np.sqrt(t.weight) * scale).reshape(-1))
+        scale = 1.0 / jnp.sqrt(jnp.sum(t.counted) * len(targets))
+        out.append(((ao - t.ao) * jnp.sqrt(t.weight) * scale).reshape(-1))
     return jnp.concatenate(out)
 
 
@@ -170,6 +182,6 @@ def hard_mse(
     out = []
     for t in targets:
         ao = np.asarray(view_ao(t, params, kernel_scale, quality, None))
-        err = (ao - t.ao)[t.counted]
+        err = (ao - np.asarray(t.ao))[np.asarray(t.counted)]
         out.append(float(np.mean(err.astype(np.float64) ** 2)))
     return out

@@ -19,15 +19,16 @@ def metrics(t: Target, ao: np.ndarray) -> dict[str, float]:
     import kornia
     import torch
 
-    err = (ao - t.ao)[t.counted].astype(np.float64)
+    counted, gt = np.asarray(t.counted), np.asarray(t.ao, np.float32)
+    err = (ao - gt)[counted].astype(np.float64)
     mse = float(np.mean(err**2))
-    a = torch.from_numpy(np.ascontiguousarray(ao, np.float32))[None, None]
-    b = torch.from_numpy(np.ascontiguousarray(t.ao, np.float32))[None, None]
+    a = torch.from_numpy(np.array(ao, np.float32))[None, None]  # a writable copy
+    b = torch.from_numpy(np.array(gt, np.float32))[None, None]
     ssim_map = kornia.metrics.ssim(a, b, window_size=11, max_val=1.0)[0, 0].numpy()
     return {
         "mse": mse,
         "psnr": 10.0 * math.log10(1.0 / mse) if mse > 0 else math.inf,
-        "ssim": float(ssim_map[t.counted].mean()),
+        "ssim": float(ssim_map[counted].mean()),
     }
 
 
@@ -62,6 +63,7 @@ def save_report_png(
     targets: Sequence[Target],
     default: Sequence[np.ndarray],
     fitted: Sequence[np.ndarray],
+    names: Sequence[str],
     title: str = "",
 ) -> None:
     """Ground truth, HDAO default, HDAO fitted and both error maps: one row per view."""
@@ -73,11 +75,12 @@ def save_report_png(
     n = len(targets)
     fig, axes = plt.subplots(n, 5, figsize=(15, 3.2 * n), squeeze=False)
     for i, t in enumerate(targets):
-        err_d = np.where(t.counted, np.abs(default[i] - t.ao), np.nan)
-        err_f = np.where(t.counted, np.abs(fitted[i] - t.ao), np.nan)
+        counted, ao = np.asarray(t.counted), np.asarray(t.ao)
+        err_d = np.where(counted, np.abs(default[i] - ao), np.nan)
+        err_f = np.where(counted, np.abs(fitted[i] - ao), np.nan)
         vmax = float(np.nanmax([np.nanmax(err_d), np.nanmax(err_f), 1e-6]))
         panels = [
-            (t.ao, "ground truth", "gray", 1.0),
+            (ao, "ground truth", "gray", 1.0),
             (default[i], "HDAO default", "gray", 1.0),
             (fitted[i], "HDAO fitted", "gray", 1.0),
             (err_d, f"|error| default (MSE {np.nanmean(err_d**2):.4f})", "magma", vmax),
@@ -85,7 +88,7 @@ def save_report_png(
         ]
         for ax, (img, label, cmap, vm) in zip(axes[i], panels, strict=True):
             im = ax.imshow(img, cmap=cmap, vmin=0.0, vmax=vm, interpolation="nearest")
-            ax.set_title(f"{t.name}: {label}" if label == "ground truth" else label, fontsize=9)
+            ax.set_title(f"{names[i]}: {label}" if label == "ground truth" else label, fontsize=9)
             ax.axis("off")
             if cmap == "magma":
                 fig.colorbar(im, ax=ax, fraction=0.046)

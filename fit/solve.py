@@ -17,7 +17,16 @@ from tqdm.auto import tqdm
 
 from hdao_diff import DEFAULTS, ParameterError, to_unconstrained
 
-from .objective import Target, hard_mse, param_names, residuals, unpack, view_ao
+from .objective import (
+    Target,
+    hard_mse,
+    param_names,
+    residuals,
+    stack_targets,
+    stackable,
+    unpack,
+    view_ao,
+)
 
 SOLVERS = ("lm", "gn", "dogleg", "bfgs")
 #: Temperatures of the continuation, relative to each radius (see hdao_diff soft mode).
@@ -93,70 +102,83 @@ class FitResult:
     searched: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _result_name(result: Any) -> str:
-    """The optimistix result code's name (e.g. successful, nonlinear_max_steps_reached)."""
-    for name in optx.RESULTS._name_to_item:
-        if bool(result == getattr(optx.RESULTS, name)):
-            return name
-    return "unknown"
-
-
 def start_params(names: Sequence[str], start: Mapping[str, float] | None = None) -> dict:
     return {n: float((start or {}).get(n, DEFAULTS[n])) for n in names}
 
 
 class _Solve:
-    """One compiled solve per kernel scale; the temperature is a traced argument, so every
-    stage of the continuation reuses the same compilation."""
+    """One compiled solve per kernel scale. The targets and the temperature are traced
+    arguments, so every stage of the continuation (and every problem of the same shapes)
+    reuses one compilation; `batched` vmaps it over a leading problem axis."""
 
-    def __init__(self, targets, names, kernel_scale, quality, solver, max_steps):
-        self.targets, self.names = targets, names
-        self.kernel_scale, self.quality, self.solver = tuple(kernel_scale), quality, solver
+    def __init__(self, names, kernel_scale, quality, solver, max_steps, batched=False):
+        self.names, self.kernel_scale = names, tuple(kernel_scale)
+        self.quality = quality
         slv = make_solver(solver)
         bfgs = solver == "bfgs"
+        ks = self.kernel_scale
 
-        def fn(y, temperature):
-            r = residuals(y, targets, names, self.kernel_scale, quality, temperature)
+        def fn(y, args):
+            targets, temperature = args
+            r = residuals(y, targets, names, ks, quality, temperature)
             return jnp.sum(r * r) if bfgs else r
 
-        @eqx.filter_jit
-        def run(y, temperature):
+        def one(targets, y, temperature):
             go = optx.minimise if bfgs else optx.least_squares
-            sol = go(fn, slv, y, args=temperature, max_steps=max_steps, throw=False)
-            r = fn(sol.value, temperature)
-            return sol.value, sol.result, sol.stats["num_steps"], r if bfgs else jnp.sum(r * r)
+            args = (targets, temperature)
+            sol = go(fn, slv, y, args=args, max_steps=max_steps, throw=False)
+            r = fn(sol.value, args)
+            return sol.value, sol.result._value, sol.stats["num_steps"], (
+                r if bfgs else jnp.sum(r * r)
+            )
 
-        self.run = run
+        self.run = eqx.filter_jit(eqx.filter_vmap(one, in_axes=(0, 0, None)) if batched else one)
 
-    def hard(self, y) -> float:
+    def hard(self, targets: Sequence[Target], y) -> float:
         p = {n: float(v) for n, v in unpack(y, self.names).items()}
-        return float(np.mean(hard_mse(self.targets, p, self.kernel_scale, self.quality)))
-
-    def stages(self, y, temperatures, progress=None):
-        """Run the continuation from `y`; returns (stages, steps, last result, ys per stage)."""
-        out, ys, steps, last = [], [], 0, "successful"
-        bar = tqdm(temperatures, desc=f"fit scale {self.kernel_scale[0]:g}",
-                   disable=progress is False, leave=False)
-        for temp in bar:
-            y_new, result, n, loss = self.run(y, jnp.float32(temp))
-            n = int(n)
-            steps += n
-            last = _result_name(result)
-            if not (bool(jnp.all(jnp.isfinite(y_new))) and bool(jnp.isfinite(loss))):
-                out.append(Stage(temp, n, float("nan"), float("nan"), "non_finite"))
-                last = "non_finite"
-                break
-            y = y_new
-            mse = self.hard(y)
-            out.append(Stage(temp, n, float(loss), mse, last))
-            ys.append(y)
-            bar.set_postfix(T=temp, hard_mse=f"{mse:.5f}")
-        bar.close()
-        return out, steps, last, ys
+        return float(np.mean(hard_mse(targets, p, self.kernel_scale, self.quality)))
 
 
-def fit(
-    targets: Sequence[Target],
+def _result_from_value(value: int) -> str:
+    for name in optx.RESULTS._name_to_item:
+        if int(getattr(optx.RESULTS, name)._value) == int(value):
+            return name
+    return "unknown"
+
+
+def _continue(problems, y, temperatures, sv: _Solve, progress, log):
+    """Run stages on every problem at once (vmapped when several); appends to log[i]."""
+    batched = len(problems) > 1
+    data = stack_targets(problems) if batched else list(problems[0])
+    y = jnp.asarray(y)
+    bar = tqdm(temperatures, desc=f"fit scale {sv.kernel_scale[0]:g}",
+               disable=progress is False, leave=False)
+    for temp in bar:
+        y_new, res, n, loss = sv.run(data, y if batched else y[0], jnp.float32(temp))
+        y_new, res, n, loss = (np.atleast_1d(np.asarray(a)) for a in (y_new, res, n, loss))
+        y_new = y_new.reshape(len(problems), -1)
+        for i, targets in enumerate(problems):
+            if log[i]["last"] == "non_finite":
+                continue
+            name = _result_from_value(res[i])
+            log[i]["steps"] += int(n[i])
+            if not (np.all(np.isfinite(y_new[i])) and np.isfinite(loss[i])):
+                log[i]["stages"].append(Stage(temp, int(n[i]), math.nan, math.nan, "non_finite"))
+                log[i]["last"] = "non_finite"
+                continue
+            mse = sv.hard(targets, y_new[i])
+            log[i]["stages"].append(Stage(temp, int(n[i]), float(loss[i]), mse, name))
+            log[i]["ys"].append(y_new[i])
+            log[i]["last"] = name
+        y = jnp.asarray(np.stack([lg["ys"][-1] if lg["ys"] else y0 for lg, y0 in
+                                  zip(log, np.asarray(y).reshape(len(problems), -1),
+                                      strict=True)]))
+        bar.set_postfix(T=temp)
+    bar.close()
+
+
+def fit_many(
+    problems: Sequence[Sequence[Target]],
     kernel_scales: Sequence[tuple[float, float]],
     *,
     quality: int = 4,
@@ -166,75 +188,101 @@ def fit(
     max_steps: int = 10,
     start: Mapping[str, float] | None = None,
     progress: bool | None = None,
-) -> FitResult:
-    """Temperature continuation with an outer kernel-scale search.
+) -> list[FitResult]:
+    """Fit one parameter set per problem (a problem = the views that share a set).
 
-    Every candidate scale runs the first `screen` stages of the continuation; the scale with
-    the lowest hard MSE then runs the remaining stages, each warm-started from the last. The
-    reported error is always hard mode (the exact shader), and the parameters returned are
-    those of the stage with the lowest hard MSE (the start included), so a solver that wanders
-    off (Gauss-Newton from a poor start can report success while diverging) never ships
-    something worse than its input.
+    Temperature continuation with an outer kernel-scale search: every candidate scale runs the
+    first `screen` stages; each problem's best scale then runs the remaining stages, each
+    warm-started from the last. Problems whose views agree in shapes and effects are solved
+    together under `jax.vmap`, otherwise one after another. The reported error is always hard
+    mode (the exact shader), and the parameters returned are those of the stage with the lowest
+    hard MSE (the start included), so a solver that wanders off (Gauss-Newton from a poor start
+    can report success while diverging) never ships something worse than its input.
     """
     if not kernel_scales:
         raise ParameterError("kernel_scales: expected at least one (sx, sy) candidate")
-    names = param_names(targets)
-    k = len(names)
-    p0 = start_params(names, start)
-    u0 = to_unconstrained(p0)
-    y0 = jnp.asarray([u0[n] for n in names], jnp.float32)
+    problems = [list(p) for p in problems]
+    if len(problems) > 1 and not stackable(problems):
+        out: list[FitResult] = []
+        for p in problems:
+            out += fit_many([p], kernel_scales, quality=quality, solver=solver,
+                            temperatures=temperatures, screen=screen, max_steps=max_steps,
+                            start=start, progress=progress)
+        return out
+    names = param_names(problems[0])
+    k, n_prob = len(names), len(problems)
+    u0 = to_unconstrained(start_params(names, start))
+    y0 = np.asarray([[u0[n] for n in names]] * n_prob, np.float32)
     t0 = time.perf_counter()
     screen = max(1, min(screen, len(temperatures)))
-    runs = []
+    batched = n_prob > 1
+    runs = []  # per scale: solver and per-problem logs
     for ks in kernel_scales:
-        sv = _Solve(targets, names, ks, quality, solver, max_steps)
-        mse0 = sv.hard(y0)
-        st, steps, last, ys = sv.stages(y0, temperatures[:screen], progress)
-        runs.append(dict(sv=sv, mse0=mse0, stages=st, steps=steps, last=last, ys=ys))
-    finite = [r for r in runs if r["ys"] and r["last"] != "non_finite"] or runs
-    best = min(finite, key=lambda r: r["stages"][-1].hard_mse if r["ys"] else math.inf)
-    if best["ys"] and best["last"] != "non_finite" and len(temperatures) > screen:
-        st, steps, last, ys = best["sv"].stages(best["ys"][-1], temperatures[screen:], progress)
-        best["stages"] += st
-        best["steps"] += steps
-        best["last"] = last
-        best["ys"] += ys
-    candidates = [(best["mse0"], y0)] + [
-        (s.hard_mse, y) for s, y in zip(best["stages"], best["ys"], strict=False)
-    ]
-    _, y_best = min(candidates, key=lambda c: c[0])
-    params = {n: float(v) for n, v in unpack(y_best, names).items()}
-    sv = best["sv"]
-    mse_views = hard_mse(targets, params, sv.kernel_scale, quality)
-    steps = sum(r["steps"] for r in runs)
-    n_stages = sum(len(r["stages"]) for r in runs)
-    ok = best["last"] in ("successful", "nonlinear_max_steps_reached") and all(
-        math.isfinite(v) for v in params.values()
-    )
-    return FitResult(
-        params=params,
-        kernel_scale=sv.kernel_scale,
-        quality=quality,
-        solver=solver,
-        mse_default=best["mse0"],
-        mse_fitted=float(np.mean(mse_views)),
-        mse_views=mse_views,
-        steps=steps,
-        # a forward counts 1 and a Jacobian over k parameters k + 1: one linearisation per
-        # step, plus one hard evaluation per stage and per candidate's start
-        evaluations=steps * (k + 1) + n_stages + len(runs),
-        seconds=time.perf_counter() - t0,
-        # running out of steps inside a stage is expected (the next stage continues)
-        solver_result=best["last"],
-        ok=ok,
-        stages=best["stages"],
-        searched=[
-            {"kernel_scale": list(r["sv"].kernel_scale), "mse_default": r["mse0"],
-             "mse_screened": r["stages"][-1].hard_mse if r["stages"] else None,
-             "steps": r["steps"]}
-            for r in runs
-        ],
-    )
+        sv = _Solve(names, ks, quality, solver, max_steps, batched)
+        log = [dict(mse0=sv.hard(p, y0[i]), stages=[], steps=0, last="successful", ys=[])
+               for i, p in enumerate(problems)]
+        _continue(problems, y0, temperatures[:screen], sv, progress, log)
+        runs.append((sv, log))
+
+    def screened(lg):
+        return lg["stages"][-1].hard_mse if lg["ys"] and lg["last"] != "non_finite" else math.inf
+
+    choice = [min(range(len(runs)), key=lambda j: screened(runs[j][1][i])) for i in range(n_prob)]
+    for j, (sv, log) in enumerate(runs):
+        idx = [i for i in range(n_prob) if choice[i] == j and screened(log[i]) < math.inf]
+        if idx and len(temperatures) > screen:
+            sub_log = [log[i] for i in idx]
+            y = np.stack([log[i]["ys"][-1] for i in idx])
+            sv_sub = sv if (len(idx) > 1) == batched else _Solve(
+                names, sv.kernel_scale, quality, solver, max_steps, len(idx) > 1)
+            _continue([problems[i] for i in idx], y, temperatures[screen:], sv_sub, progress,
+                      sub_log)
+    seconds = time.perf_counter() - t0
+    results = []
+    for i, targets in enumerate(problems):
+        sv, log = runs[choice[i]]
+        lg = log[i]
+        cands = [(lg["mse0"], y0[i])] + [
+            (st.hard_mse, y) for st, y in zip(
+                [st for st in lg["stages"] if st.result != "non_finite"], lg["ys"], strict=True)
+        ]
+        _, y_best = min(cands, key=lambda c: c[0])
+        params = {n: float(v) for n, v in unpack(jnp.asarray(y_best), names).items()}
+        mse_views = hard_mse(targets, params, sv.kernel_scale, quality)
+        steps = sum(r[1][i]["steps"] for r in runs)
+        n_stages = sum(len(r[1][i]["stages"]) for r in runs)
+        ok = lg["last"] in ("successful", "nonlinear_max_steps_reached") and all(
+            math.isfinite(v) for v in params.values())
+        results.append(FitResult(
+            params=params,
+            kernel_scale=sv.kernel_scale,
+            quality=quality,
+            solver=solver,
+            mse_default=lg["mse0"],
+            mse_fitted=float(np.mean(mse_views)),
+            mse_views=mse_views,
+            steps=steps,
+            # a forward counts 1 and a Jacobian over k parameters k + 1: one linearisation
+            # per step, plus one hard evaluation per stage and per candidate's start
+            evaluations=steps * (k + 1) + n_stages + len(runs),
+            seconds=seconds / n_prob,
+            # running out of steps inside a stage is expected (the next stage continues)
+            solver_result=lg["last"],
+            ok=ok,
+            stages=lg["stages"],
+            searched=[
+                {"kernel_scale": list(r[0].kernel_scale), "mse_default": r[1][i]["mse0"],
+                 "mse_screened": screened(r[1][i]) if screened(r[1][i]) < math.inf else None,
+                 "steps": r[1][i]["steps"]}
+                for r in runs
+            ],
+        ))
+    return results
+
+
+def fit(targets: Sequence[Target], kernel_scales: Sequence[tuple[float, float]], **kwargs):
+    """One shared parameter set over `targets` (all views of all scenes); see `fit_many`."""
+    return fit_many([targets], kernel_scales, **kwargs)[0]
 
 
 # ------------------------------------------------------------------------ grid baseline

@@ -21,6 +21,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from ._errors import ParameterError
 from ._params import (
     DEPTH_KINDS,
@@ -106,7 +108,7 @@ def decode(raw: Mapping[str, Any], fixed: Mapping[str, Any], xp: Any) -> dict[st
         if "reject_radius" in raw:
             out["accept_radius"] = xp.exp(raw["accept_radius"])
         else:
-            sig = 1.0 / (1.0 + xp.exp(-raw["accept_radius"]))
+            sig = 0.5 + 0.5 * xp.tanh(0.5 * raw["accept_radius"])  # sigmoid, no overflow
             out["accept_radius"] = fixed["reject_radius"] * sig
     else:
         out["accept_radius"] = fixed["accept_radius"]
@@ -176,6 +178,14 @@ def kernel_scale_at(
     if tuple(resolution) == (width, height):
         return kernel_scale
     return rescale_kernel_scale(kernel_scale, resolution, (width, height))
+
+
+def as_written(x: object, dtype_name: str) -> float:
+    """A stored value as the shortest decimal that reads back to the same float32 (0.07, not
+    0.0699999928...); float64 values are written in full."""
+    if dtype_name == "float64":
+        return float(x)  # type: ignore[arg-type]
+    return float(str(np.float32(x)))
 
 
 def to_params(

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ._errors import ParameterError
 from ._params import check_param_value
@@ -50,18 +53,17 @@ def check_pair(name: str, value: object, kind: type) -> list:
         raise ParameterError(f"{name}: expected a list of two numbers, got {value!r}")
     out = []
     for v in value:  # type: ignore[union-attr]
-        if isinstance(v, bool):
+        if isinstance(v, (bool, np.bool_)):
             raise ParameterError(f"{name}: expected numbers, got {value!r}")
         if kind is int:
             # JSON writers may emit 256.0; accept integral floats, nothing else.
-            if not isinstance(v, (int, float)) or not float(v).is_integer() or v < 1:
+            if not isinstance(v, numbers.Real) or not float(v).is_integer() or v < 1:
                 raise ParameterError(f"{name}: expected two integers >= 1 ([W, H]), got {value!r}")
             out.append(int(v))
         else:
-            try:
-                f = float(v)  # type: ignore[arg-type]
-            except (TypeError, ValueError):
-                raise ParameterError(f"{name}: expected numbers, got {value!r}") from None
+            if not isinstance(v, numbers.Real):
+                raise ParameterError(f"{name}: expected numbers, got {value!r}")
+            f = float(v)
             if not (math.isfinite(f) and f >= 0):
                 raise ParameterError(f"{name}: expected finite values >= 0, got {value!r}")
             out.append(f)
@@ -110,8 +112,8 @@ def load_params(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]
     out: dict[str, Any] = {}
     for k in _PARAM_KEYS:
         if k in data:
-            if isinstance(data[k], bool):
-                raise ParameterError(f"{k}: expected a real number, got {data[k]!r}")
+            if isinstance(data[k], (bool, np.bool_)) or not isinstance(data[k], numbers.Real):
+                raise ParameterError(f"{k}: expected a number, got {data[k]!r}")
             out[k] = check_param_value(k, data[k])
     out["quality"] = check_quality(data["quality"])
     out["kernel_scale"] = check_pair("kernel_scale", data["kernel_scale"], float)
@@ -119,15 +121,30 @@ def load_params(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]
     return {k: out[k] for k in (*REQUIRED_KEYS, *OPTIONAL_KEYS) if k in out}
 
 
+def _report_value(v: Any) -> Any:
+    """A report value as strict JSON: NumPy scalars and arrays become Python numbers and lists,
+    and non-finite numbers become null (JSON has no NaN; a failed solve's MSE stays visible)."""
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    elif isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, Mapping):
+        return {str(k): _report_value(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_report_value(x) for x in v]
+    return v
+
+
 def save_params(path: str | os.PathLike, params: Mapping[str, Any]) -> None:
     """Validate and write `params` as JSON, atomically (a temp file in the same folder, then
-    os.replace), so a reader never sees a half-written file. Report keys are written as given;
-    the file is strict JSON (NaN or inf in any value is an error)."""
-    clean = load_params(params)  # validation only: the same rules as every reader
-    out = dict(clean)
+    os.replace), so a reader never sees a half-written file. The parameter keys are written as
+    `load_params` normalises them; report keys as given, as strict JSON (see `_report_value`)."""
+    out = load_params(params)  # the same rules as every reader: never write an unreadable file
     for k in REPORT_KEYS:
         if k in params:
-            out[k] = params[k]
+            out[k] = _report_value(params[k])
     try:
         text = json.dumps(out, indent=2, allow_nan=False) + "\n"
     except (TypeError, ValueError) as e:

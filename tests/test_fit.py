@@ -23,7 +23,7 @@ TRUE = {"reject_radius": 0.35, "accept_radius": 0.004, "intensity": 3.0}
 def _target(name, z, params, **kw):
     ao = np.asarray(hdj.hdao(z, **params, quality=4, kernel_scale=KS, **kw), np.float32)
     w = np.isfinite(z).astype(np.float32)
-    return Target(name, z.astype(np.float32), ao, w, Effects(normals="normals" in kw), **kw)
+    return Target(z.astype(np.float32), ao, w, effects=Effects(normals="normals" in kw), **kw)
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 pytest.importorskip("optimistix")
-pytest.importorskip("mitsuba")
 
 from fit.app import load_targets  # noqa: E402
 from fit.solve import fit  # noqa: E402

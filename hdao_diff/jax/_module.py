@@ -159,7 +159,8 @@ class HDAO(eqx.Module):
 
     def to_params(self, resolution: tuple[int, int] | None = None) -> dict[str, Any]:
         """See `hdao_diff.torch.HDAO.to_params` (needs concrete, not traced, values)."""
-        values = {n: float(v) for n, v in self.values().items()}
+        values = {n: _module.as_written(float(v), str(jnp.asarray(v).dtype))
+                  for n, v in self.values().items()}
         return _module.to_params(values, self.quality, self.kernel_scale,
                                  self.kernel_scale_resolution, resolution)
 

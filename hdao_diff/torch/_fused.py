@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 
 import torch
+import torch.nn.functional as F
 
 from .. import _kernel
 from .._pattern import LANES, Recipe
@@ -77,41 +78,35 @@ def _pair_grads(c, dA, dB, a, r, ia, ir):
     return gA, gB, g_a, g_r, g_ia, g_ir
 
 
-def _bwd_gather(G, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p):
-    """One soft gather's backward: per-lane sample grads (stacked), centre grads, scalar sums.
+def _shift(x, p, dx, dy):
+    """x placed in the padded frame at offset (dx, dy), zeros elsewhere: the scatter of a lane's
+    sample grads, as one fused pointwise op rather than a strided in-place add per lane."""
+    return F.pad(x, (p + dx, p - dx, p + dy, p - dy))
 
-    Returns (g_zc, g_znc or None, lanes (8, ...) for z_pad, lanes (8, ...) for zn_pad or None,
-    (4,) sums for (a, r, ia, ir)); lanes are ordered A0..A3 (quad at r), B0..B3 (its mirror).
-    """
+
+def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p):
+    """One soft gather's backward, accumulated: grads of the centre planes (gzc, gznc), of the
+    padded sample planes (gzp, gznp; the scatter to p + o) and per-pixel integrands of the
+    parameter grads (acc: (4, ...) for a, r, ia, ir, summed once at the end)."""
     rx, ry = bx - _BIAS, by - _BIAS
     h, w = zc.shape[-2], zc.shape[-1]
-    g_zc = g_znc = 0.0
-    lz, ln = [None] * 8, [None] * 8
     s_a = s_r = s_ia = s_ir = 0.0
     for i, (lx, ly) in enumerate(LANES):
         oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
         c = G * (_win(fp, p, *oa, h, w) * _win(fp, p, *ob, h, w)) * wts[i]
-        paths = [(zc, zp, 0)] if znp is None else [(zc, zp, 0), (znc, znp, 1)]
-        for cen, pad_img, k in paths:
-            dA = cen - _win(pad_img, p, *oa, h, w)
-            dB = cen - _win(pad_img, p, *ob, h, w)
+        dA, dB = zc - _win(zp, p, *oa, h, w), zc - _win(zp, p, *ob, h, w)
+        gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir)
+        gzc = gzc + (gA + gB)
+        gzp = gzp - _shift(gA, p, *oa) - _shift(gB, p, *ob)
+        s_a, s_r, s_ia, s_ir = s_a + g_a, s_r + g_r, s_ia + g_ia, s_ir + g_ir
+        if znp is not None:
+            dA, dB = znc - _win(znp, p, *oa, h, w), znc - _win(znp, p, *ob, h, w)
             gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir)
-            lanes = lz if k == 0 else ln
-            lanes[i], lanes[4 + i] = -gA, -gB
-            if k == 0:
-                g_zc = g_zc + (gA + gB)
-            else:
-                g_znc = g_znc + (gA + gB)
-            s_a, s_r = s_a + g_a.sum(), s_r + g_r.sum()
-            s_ia, s_ir = s_ia + g_ia.sum(), s_ir + g_ir.sum()
-    sums = torch.stack([-ia * s_a, ir * s_r, s_ia, s_ir])
-    return (
-        g_zc,
-        None if znp is None else g_znc,
-        torch.stack(lz),
-        None if znp is None else torch.stack(ln),
-        sums,
-    )
+            gznc = gznc + (gA + gB)
+            gznp = gznp - _shift(gA, p, *oa) - _shift(gB, p, *ob)
+            s_a, s_r, s_ia, s_ir = s_a + g_a, s_r + g_r, s_ia + g_ia, s_ir + g_ir
+    acc = acc + torch.stack([-ia * s_a, ir * s_r, s_ia, s_ir])
+    return gzc, gznc, acc, gzp, gznp
 
 
 _compiled: dict[str, object] = {}
@@ -174,30 +169,20 @@ class _Gathers(torch.autograd.Function):
         if torch.is_grad_enabled():  # create_graph: differentiate the plain loop instead
             return (None, *_plain_backward(rec, G, zc, zp, fp, znc, znp, a, r, ia, ir))
         G = G.contiguous()
-        p, h, w = rec.pad, zc.shape[-2], zc.shape[-1]
-        need = ctx.needs_input_grad
-        g_zc = torch.zeros_like(zc)
-        g_zp = torch.zeros_like(zp) if need[2] else None
-        g_znc = torch.zeros_like(znc) if znp is not None else None
-        g_znp = torch.zeros_like(znp) if znp is not None and need[5] else None
-        sums = torch.zeros(4, dtype=zc.dtype, device=zc.device)
+        nrm = znp is not None
+        st = [torch.zeros_like(zc), torch.zeros_like(znc) if nrm else None,
+              torch.zeros((4, *zc.shape), dtype=zc.dtype, device=zc.device),
+              torch.zeros_like(zp), torch.zeros_like(znp) if nrm else None]
         wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
         impl = _impl("bwd", _bwd_gather, zc)
         for g, (rx, ry) in enumerate(rec.gathers):
-            args = (G, zc, zp, fp, znc, znp, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, p)
-            dzc, dznc, lz, ln, s = _run(impl, _bwd_gather, args)
-            g_zc += dzc
-            sums += s
-            if g_znc is not None:
-                g_znc += dznc
-            for i, (lx, ly) in enumerate(LANES):
-                oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
-                for buf, lanes in ((g_zp, lz), (g_znp, ln)):
-                    if buf is not None:
-                        _win(buf, p, *oa, h, w).add_(lanes[i])
-                        _win(buf, p, *ob, h, w).add_(lanes[4 + i])
+            args = (zc, zp, fp, znc, znp, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, rec.pad)
+            st = list(_run(impl, _bwd_gather, (G, *st, *args)))
+        g_zc, g_znc, acc, g_zp, g_znp = st
+        sums = acc.reshape(4, -1).sum(-1)
         grads = [g_zc, g_zp, None, g_znc, g_znp, *sums.unbind()]
-        return (None, *[gr if n else None for gr, n in zip(grads, need[1:], strict=True)])
+        need = ctx.needs_input_grad[1:]
+        return (None, *[gr if n else None for gr, n in zip(grads, need, strict=True)])
 
 
 def _plain_backward(rec, G, zc, zp, fp, znc, znp, a, r, ia, ir):
