@@ -1,1 +1,1 @@
-"""Benchmarks: the performance table (bench.py) and the accuracy-vs-time study (study.py)."""
+"""Benchmarks: time and memory tables (`python -m benchmarks.bench`)."""

@@ -139,6 +139,14 @@ def upsample_nearest(a: np.ndarray, height: int, width: int) -> np.ndarray:
     return np.ascontiguousarray(a[..., rows[:, None], cols[None, :]])
 
 
+def radius_px(fov_deg: float, target: Any, radius: float) -> float:
+    """The world AO radius in pixels at the view's median depth (pinhole, horizontal fov), the
+    quantity the fit app derives its kernel-scale candidates from."""
+    focal_px = target.shape[1] / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
+    z = np.asarray(target.z)[np.asarray(target.counted)]
+    return float(radius * focal_px / np.median(z))
+
+
 def median_ms(runs: Sequence[float]) -> float:
     return 1000.0 * statistics.median(runs)
 
@@ -157,7 +165,7 @@ def _bar(iterable, progress: bool | None, **kw):
 def load_scene_targets(cfg: Mapping[str, Any], cache: str, progress: bool | None):
     """Per scene: (targets, projected radii in px, G-buffers), rendered or from the cache."""
     from fit import groundtruth
-    from fit.app import projected_radius_px, scene_effects
+    from fit.app import scene_effects
     from fit.objective import target_from_gbuffer
     from fit.scenes import get_scene
 
@@ -171,8 +179,9 @@ def load_scene_targets(cfg: Mapping[str, Any], cache: str, progress: bool | None
             gb = groundtruth.render_cached(scene, v, cfg["resolution"], cfg["spp"], None,
                                            cfg["seed"], folder, progress=False)
             t = target_from_gbuffer(gb, effects, scene.stem(v))
+            gb.meta["view_name"] = scene.stem(v)
             targets.append(t)
-            radii.append(projected_radius_px(scene, v, t, float(gb.meta["radius"])))
+            radii.append(radius_px(scene.views[v].fov, t, float(gb.meta["radius"])))
             gbs.append(gb)
         out[name] = (targets, radii, gbs)
     return out
@@ -187,11 +196,15 @@ def noise_curve(cfg: Mapping[str, Any], cache: str, progress: bool | None) -> di
     res, seed = cfg["noise_resolution"], cfg["seed"]
     ref_spp, ref_seed = cfg["noise_reference_spp"], seed + 1
     jobs = [(s, seed) for s in cfg["noise_spp"]] + [(ref_spp, ref_seed)]
+    folders = {job: cache_dir(cache, res, job[0], job[1], kind="-noise") for job in jobs}
+    if any(groundtruth.load_cached(scene, 0, res, spp, None, sd, folders[(spp, sd)]) is None
+           for spp, sd in jobs):
+        # a throw-away render first, so no timed render pays the scene build and kernel set-up
+        groundtruth.render(scene, 0, res, 2, None, seed, progress=False)
     renders = {}
     for spp, sd in _bar(jobs, progress, desc="GT noise vs spp"):
-        folder = cache_dir(cache, res, spp, sd, kind="-noise")
-        renders[(spp, sd)] = groundtruth.render_cached(scene, 0, res, spp, None, sd, folder,
-                                                       progress=False)
+        renders[(spp, sd)] = groundtruth.render_cached(scene, 0, res, spp, None, sd,
+                                                       folders[(spp, sd)], progress=False)
     ref = renders[(ref_spp, ref_seed)]
     valid = np.asarray(ref.valid) > 0.5
     ref_var = float(np.mean(ref.ao_var[valid], dtype=np.float64))
@@ -235,9 +248,9 @@ def frame_buffers(effects: Any, target: Any, gbuffer: Any, width: int, height: i
     z = jnp.asarray(upsample_nearest(np.asarray(z, np.float32), height, width))
     n = m = None
     if effects.normals:
-        n = jnp.asarray(upsample_nearest(target.normals, height, width))
+        n = jnp.asarray(upsample_nearest(np.asarray(target.normals), height, width))
     if effects.mask:
-        m = jnp.asarray(upsample_nearest(target.mask, height, width))
+        m = jnp.asarray(upsample_nearest(np.asarray(target.mask), height, width))
     return z, n, m
 
 
@@ -276,8 +289,6 @@ def time_call(fn: Callable, args: Sequence[Any], repeats: int) -> tuple[float, l
 
 def frame_times(cfg, samples: Mapping[str, tuple[Any, Any, Any]], progress) -> list[dict]:
     """Hard and soft forward time per frame, per effect combination and quality level."""
-    import jax
-
     w, h = cfg["time_resolution"]
     jobs = [(k, q) for k in sorted(samples) for q in cfg["qualities"]]
     out = []
@@ -291,8 +302,6 @@ def frame_times(cfg, samples: Mapping[str, tuple[Any, Any, Any]], progress) -> l
             row[f"{mode}_runs_ms"] = [1000.0 * r for r in runs]
             row[f"{mode}_first_call_s"] = first
         out.append(row)
-        del args
-        jax.clear_caches()
     return out
 
 
@@ -300,11 +309,13 @@ def frame_times(cfg, samples: Mapping[str, tuple[Any, Any, Any]], progress) -> l
 def fit_variants(name: str, targets: Sequence[Any]) -> list[tuple[str, bool, list[Any]]]:
     """(label, normals used, targets): the scene as declared, plus a normals-off copy when the
     scene declares normals (its effects with normals=False and no normals array)."""
+    from fit.objective import Target
+
     out = [(name, bool(targets[0].effects.normals), list(targets))]
     if targets[0].effects.normals:
         off = [
-            dataclasses.replace(t, effects=dataclasses.replace(t.effects, normals=False),
-                                normals=None)
+            Target(z=t.z, ao=t.ao, weight=t.weight, normals=None, mask=t.mask,
+                   effects=dataclasses.replace(t.effects, normals=False))
             for t in targets
         ]
         out.append((f"{name} (no normals)", False, off))
@@ -325,6 +336,7 @@ def run_fits(cfg, scene_data, progress) -> list[dict[str, Any]]:
     rows = []
     bar = _bar(jobs, progress, desc="fits")
     for name, label, normals, ts, radii, gbs, q in bar:
+        names = [g.meta["view_name"] for g in gbs]
         bar.set_postfix_str(f"{label} q{q}")
         width = ts[0].shape[1]
         candidates = kernel_scale_candidates(float(np.median(radii)), q, width,
@@ -334,7 +346,7 @@ def run_fits(cfg, scene_data, progress) -> list[dict[str, Any]]:
         default = {n: DEFAULTS[n] for n in param_names(ts)}
         _, m_d = evaluate(ts, default, ks, q)
         _, m_f = evaluate(ts, res.params, ks, q)
-        counted_var = [float(np.mean(g.ao_var[t.counted], dtype=np.float64))
+        counted_var = [float(np.mean(g.ao_var[np.asarray(t.counted)], dtype=np.float64))
                        for t, g in zip(ts, gbs, strict=True)]
         rows.append({
             "scene": name,
@@ -342,7 +354,7 @@ def run_fits(cfg, scene_data, progress) -> list[dict[str, Any]]:
             "normals": normals,
             "effect": effect_key(ts[0].effects),
             "quality": q,
-            "views": [t.name for t in ts],
+            "views": names,
             "kernel_scale": list(ks),
             "kernel_scale_candidates": [list(c) for c in candidates],
             "params": res.params,
@@ -398,7 +410,8 @@ def summarise(rows: Sequence[Mapping[str, Any]], qualities: Sequence[int]) -> di
 
 
 def tradeoff_sentence(per: Sequence[Mapping[str, Any]]) -> str:
-    """The trade-off in one sentence, from the numbers: the lowest level past 75% of the gain."""
+    """The trade-off in one sentence, from the numbers: the lowest level that reaches 75% of
+    the error reduction from the lowest to the highest level (below the highest when it can)."""
     lo, hi = per[0], per[-1]
     if len(per) < 2:
         return f"Only quality {lo['quality']} was measured."
@@ -408,14 +421,23 @@ def tradeoff_sentence(per: Sequence[Mapping[str, Any]]) -> str:
             f"fitted MSE here ({lo['mse_fitted_mean']:.4g} -> {hi['mse_fitted_mean']:.4g}) but "
             f"costs {hi['hard_ms_mean'] / lo['hard_ms_mean']:.2f}x the hard-mode frame time."
         )
-    pick = next(p for p in per if p["gain_share"] is not None and p["gain_share"] >= 0.75)
+    if len(per) == 2:
+        return (
+            f"Going from quality {lo['quality']} to {hi['quality']} lowers the mean fitted "
+            f"hard-mode MSE from {lo['mse_fitted_mean']:.4g} to {hi['mse_fitted_mean']:.4g} for "
+            f"{hi['hard_ms_mean'] / lo['hard_ms_mean']:.2f}x the hard-mode frame time "
+            f"({lo['hard_ms_mean']:.3g} ms -> {hi['hard_ms_mean']:.3g} ms per frame)."
+        )
+    inner = [p for p in per[1:-1] if p["gain_share"] >= 0.75]
+    pick = inner[0] if inner else per[-2]
+    reach = "reaches" if pick["gain_share"] >= 0.75 else "reaches only"
     return (
-        f"Quality {pick['quality']} reaches {100 * pick['gain_share']:.0f}% of the fitted-error "
-        f"reduction from quality {lo['quality']} to {hi['quality']} (mean MSE "
-        f"{lo['mse_fitted_mean']:.4g} -> {pick['mse_fitted_mean']:.4g}, "
-        f"{hi['mse_fitted_mean']:.4g} at {hi['quality']}) for "
+        f"Quality {pick['quality']} {reach} {100 * pick['gain_share']:.0f}% of the fitted-error "
+        f"reduction from quality {lo['quality']} to {hi['quality']} (mean hard-mode MSE "
+        f"{lo['mse_fitted_mean']:.4g} at {lo['quality']}, {pick['mse_fitted_mean']:.4g} at "
+        f"{pick['quality']}, {hi['mse_fitted_mean']:.4g} at {hi['quality']}) for "
         f"{100 * pick['hard_time_share']:.0f}% of quality {hi['quality']}'s hard-mode frame time "
-        f"({pick['hard_ms_mean']:.0f} ms vs {hi['hard_ms_mean']:.0f} ms per frame)."
+        f"({pick['hard_ms_mean']:.3g} ms vs {hi['hard_ms_mean']:.3g} ms per frame)."
     )
 
 

@@ -1,5 +1,8 @@
-"""`run_fit`: scenes in, fitted HDAO constants out. Every knob is a keyword argument; the CLI
-(`fit.cli.fit_main`) only parses arguments and calls this."""
+"""Scenes (or an engine's own buffers) in, fitted HDAO constants out.
+
+`run_fit` and `run_fit_buffers` take every knob as a keyword argument; the CLI
+(`fit.cli.fit_main`) only parses arguments and calls them.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +10,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -15,10 +19,22 @@ from hdao_diff import DEFAULTS, Effects, ParameterError
 
 from .objective import Target, param_names, target_from_gbuffer
 from .report import evaluate, save_report_png, table
-from .solve import fit, grid_search, kernel_scale_candidates
+from .solve import FitResult, fit_many, grid_search, kernel_scale_candidates
 
 DEFAULT_RESOLUTION = (128, 128)
 DEFAULT_SPP = 256
+
+
+@dataclass
+class Problem:
+    """Views that share one parameter set: a scene's views, or several scenes' (shared fit)."""
+
+    label: str
+    scenes: list[str]
+    targets: list[Target]
+    view_names: list[str]
+    radii_px: list[float | None] = field(default_factory=list)
+    sidecars: list[dict[str, Any]] = field(default_factory=list)
 
 
 def scene_effects(scene: Any) -> Effects:
@@ -26,46 +42,53 @@ def scene_effects(scene: Any) -> Effects:
     return Effects(normals=bool(e["normals"]), mask=bool(e["mask"]), msaa=e["msaa"] or None)
 
 
-def projected_radius_px(scene: Any, view: int, t: Target, radius: float) -> float:
+def projected_radius_px(fov_deg: float, t: Target, radius: float) -> float:
     """The world AO radius in pixels at the view's median depth (pinhole, horizontal fov)."""
-    fov = math.radians(scene.views[view].fov)
-    focal_px = t.shape[1] / (2.0 * math.tan(fov / 2.0))
+    focal_px = t.shape[1] / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
     z = np.asarray(t.z)[np.asarray(t.counted)]
     return float(radius * focal_px / np.median(z))
 
 
-def load_targets(
-    scenes: Sequence[str],
+def scene_problem(
+    name: str,
     *,
     resolution: Any = DEFAULT_RESOLUTION,
     spp: int = DEFAULT_SPP,
     radius: float | None = None,
     seed: int = 0,
-    views: int | None = 1,
+    views: int | None = None,
     cache: str = "out/cache",
     weighting: str = "uniform",
     progress: bool | None = None,
-) -> tuple[list[Target], list[float], list[dict[str, Any]]]:
-    """Render (or reuse from cache) every view of every scene; returns the targets, each view's
-    projected AO radius in pixels, and the ground-truth sidecars (their `view_name` is the
-    EXR stem)."""
+) -> Problem:
+    """Render (or reuse from cache) the views of one scene."""
     from . import groundtruth
     from .scenes import get_scene
 
-    targets, radii, sidecars = [], [], []
-    for name in scenes:
-        scene = get_scene(name, views=views)
-        effects = scene_effects(scene)
-        for v in range(len(scene.views)):
-            gb = groundtruth.render_cached(
-                scene, v, resolution, spp, radius, seed, cache, progress=progress
-            )
-            t = target_from_gbuffer(gb, effects, scene.stem(v), weighting=weighting)
-            targets.append(t)
-            radii.append(projected_radius_px(scene, v, t, float(gb.meta["radius"])))
-            meta = {k: v_ for k, v_ in gb.meta.items() if k != "cached"}
-            sidecars.append({**meta, "view_name": scene.stem(v)})
-    return targets, radii, sidecars
+    scene = get_scene(name, views=views)
+    effects = scene_effects(scene)
+    p = Problem(scene.name, [scene.name], [], [])
+    for v in range(len(scene.views)):
+        gb = groundtruth.render_cached(scene, v, resolution, spp, radius, seed, cache,
+                                       progress=progress)
+        t = target_from_gbuffer(gb, effects, scene.stem(v), weighting=weighting)
+        p.targets.append(t)
+        p.view_names.append(scene.stem(v))
+        p.radii_px.append(projected_radius_px(scene.views[v].fov, t, float(gb.meta["radius"])))
+        p.sidecars.append({k: val for k, val in gb.meta.items() if k != "cached"})
+    return p
+
+
+def merge(problems: Sequence[Problem]) -> Problem:
+    """One shared set over several scenes (their mean error)."""
+    out = Problem("+".join(p.label for p in problems), [], [], [])
+    for p in problems:
+        out.scenes += p.scenes
+        out.targets += p.targets
+        out.view_names += p.view_names
+        out.radii_px += p.radii_px
+        out.sidecars += p.sidecars
+    return out
 
 
 def run_fit(
@@ -75,157 +98,181 @@ def run_fit(
     spp: int = DEFAULT_SPP,
     radius: float | None = None,
     seed: int = 0,
-    views: int | None = 1,
-    quality: int = 4,
-    kernel_scale: tuple[float, float] | None = None,
-    solver: str = "lm",
-    grid: bool = True,
+    views: int | None = None,
+    per_scene: bool = False,
     weighting: str = "uniform",
-    out: str = "out/fit",
     cache: str = "out/cache",
-    progress: bool | None = None,
-    echo: Any = print,
-) -> dict[str, Any]:
-    """Fit one shared parameter set to every view of `scenes`; write params.json, report.png and
-    run.json into `out`. Returns the params.json content."""
-    t_start = time.perf_counter()
-    targets, radii, sidecars = load_targets(
-        scenes,
-        resolution=resolution,
-        spp=spp,
-        radius=radius,
-        seed=seed,
-        views=views,
-        cache=cache,
-        weighting=weighting,
-        progress=progress,
-    )
-    return fit_targets(
-        targets,
-        radii,
-        sidecars,
-        scenes=list(scenes),
-        quality=quality,
-        kernel_scale=kernel_scale,
-        solver=solver,
-        grid=grid,
-        out=out,
-        progress=progress,
-        echo=echo,
-        t_start=t_start,
-    )
+    **kwargs: Any,
+) -> list[dict[str, Any]]:
+    """Fit the scenes' views: one shared set (default) or one set per scene (`per_scene`).
+    Other keywords go to `fit_problems`. Returns the params.json contents."""
+    t0 = time.perf_counter()
+    problems = [
+        scene_problem(s, resolution=resolution, spp=spp, radius=radius, seed=seed, views=views,
+                      cache=cache, weighting=weighting, progress=kwargs.get("progress"))
+        for s in scenes
+    ]
+    if not per_scene:
+        problems = [merge(problems)]
+    return fit_problems(problems, per_scene=per_scene, t_start=t0, **kwargs)
 
 
-def fit_targets(
-    targets: Sequence[Target],
-    radii: Sequence[float | None],
-    sidecars: Sequence[dict[str, Any]],
+def run_fit_buffers(
+    depth: Sequence[str],
+    reference: Sequence[str],
     *,
-    scenes: Sequence[str],
+    normals: Sequence[str] | None = None,
+    mask: Sequence[str] | None = None,
+    depth_kind: str = "linear",
+    near: float | None = None,
+    far: float | None = None,
+    radius: float | None = None,
+    fov: float | None = None,
+    channels: dict[str, Any] | None = None,
+    **kwargs: Any,
+) -> list[dict[str, Any]]:
+    """Fit an engine's own depth / reference AO EXRs (several pairs: views of one shared set)."""
+    from .buffers import load_views
+
+    if (radius is None) != (fov is None):
+        raise ParameterError("--radius and --fov narrow the kernel-scale search together: "
+                             "give both or neither")
+    targets = load_views(depth, reference, normals=normals, mask=mask, depth_kind=depth_kind,
+                         near=near, far=far, **(channels or {}))
+    names = [os.path.splitext(os.path.basename(d))[0] for d in depth]
+    radii = [projected_radius_px(fov, t, radius) if radius else None for t in targets]
+    sidecars = [{"depth": d, "reference": r, "depth_kind": depth_kind, "near": near, "far": far}
+                for d, r in zip(depth, reference, strict=True)]
+    p = Problem("buffers", ["buffers"], targets, names, radii, sidecars)
+    return fit_problems([p], **kwargs)
+
+
+def fit_problems(
+    problems: Sequence[Problem],
+    *,
     quality: int = 4,
     kernel_scale: tuple[float, float] | None = None,
     solver: str = "lm",
     grid: bool = True,
+    per_scene: bool = False,
     out: str = "out/fit",
     progress: bool | None = None,
     echo: Any = print,
     t_start: float | None = None,
-) -> dict[str, Any]:
-    """The fit proper, on prepared targets (also used for users' own buffers)."""
-    from hdao_diff._params_file import save_params
-
-    from .exr import write_json
-
+) -> list[dict[str, Any]]:
+    """Solve (problems of equal shapes together under jax.vmap), then write per problem
+    params.json, hdao_constants.hlsl, report.png and run.json: into `out`, or `out/<scene>/`
+    with `per_scene` plus a summary table. Nothing is written for a failed fit."""
     t_start = time.perf_counter() if t_start is None else t_start
     if os.path.exists(out) and not os.path.isdir(out):
         raise ParameterError(f"out: {out} exists and is not a directory")
-    width = targets[0].shape[1]
+    width = problems[0].targets[0].shape[1]
     if kernel_scale is not None:
         candidates = [tuple(float(v) for v in kernel_scale)]
     else:
-        known = [r for r in radii if r is not None]
-        r_px = float(np.median(known)) if known else None
-        candidates = kernel_scale_candidates(r_px, quality, width)
-    result = fit(targets, candidates, quality=quality, solver=solver, progress=progress)
-    if not result.ok:
-        raise RuntimeError(f"fit failed: solver result {result.solver_result}; nothing was written")
-    names = param_names(targets)
-    view_names = [sc.get("view_name", f"view{i}") for i, sc in enumerate(sidecars)]
+        # one candidate set for every problem, so that equal-shaped problems share compiles
+        known = [r for p in problems for r in p.radii_px if r is not None]
+        candidates = kernel_scale_candidates(float(np.median(known)) if known else None,
+                                             quality, width)
+    results = fit_many([p.targets for p in problems], candidates, quality=quality,
+                       solver=solver, progress=progress)
+    failed = [p.label for p, r in zip(problems, results, strict=True) if not r.ok]
+    if failed:
+        raise RuntimeError(f"fit failed for {', '.join(failed)}: solver result "
+                           f"{results[0].solver_result}; nothing was written")
+    written, summary = [], []
+    for p, r in zip(problems, results, strict=True):
+        d = os.path.join(out, p.label) if per_scene else out
+        params, rows = _report(p, r, grid=grid, out=d, progress=progress, echo=echo,
+                               candidates=candidates, t_start=t_start)
+        written.append(params)
+        summary.append((p.label, params, rows))
+    if per_scene:
+        text = _summary(summary)
+        from .exr import write_text
+
+        write_text(os.path.join(out, "summary.md"), text)
+        echo(text)
+    return written
+
+
+def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, t_start):
+    from hdao_diff._params_file import save_params
+
+    from .exr import write_json, write_text
+    from .hlsl import hlsl_constants
+
+    names = param_names(p.targets)
     default = {n: DEFAULTS[n] for n in names}
-    ks = result.kernel_scale
-    img_d, m_d = evaluate(targets, default, ks, quality)
-    img_f, m_f = evaluate(targets, result.params, ks, quality)
+    ks, q = r.kernel_scale, r.quality
+    img_d, m_d = evaluate(p.targets, default, ks, q)
+    img_f, m_f = evaluate(p.targets, r.params, ks, q)
     rows = [
         {"method": "default", "params": default, **m_d},
-        {
-            "method": f"fitted ({solver})",
-            "params": result.params,
-            **m_f,
-            "steps": result.steps,
-            "evaluations": result.evaluations,
-            "seconds": result.seconds,
-        },
+        {"method": f"fitted ({r.solver})", "params": r.params, **m_f, "steps": r.steps,
+         "evaluations": r.evaluations, "seconds": r.seconds},
     ]
     g = None
     if grid:
-        g = grid_search(targets, ks, quality=quality, progress=progress)
-        _, m_g = evaluate(targets, g.params, ks, quality)
-        rows.append(
-            {
-                "method": "grid",
-                "params": g.params,
-                **m_g,
-                "evaluations": g.evaluations,
-                "seconds": g.seconds,
-            }
-        )
-    res = targets[0].shape[::-1]
+        g = grid_search(p.targets, ks, quality=q, progress=progress)
+        _, m_g = evaluate(p.targets, g.params, ks, q)
+        rows.append({"method": "grid", "params": g.params, **m_g,
+                     "evaluations": g.evaluations, "seconds": g.seconds})
+    w, h = p.targets[0].shape[::-1]
     params: dict[str, Any] = {
-        **result.params,
-        "quality": quality,
+        **r.params,
+        "quality": q,
         "kernel_scale": list(ks),
-        "resolution": [int(res[0]), int(res[1])],
+        "resolution": [int(w), int(h)],
         "mse_default": m_d["mse"],
         "mse_fitted": m_f["mse"],
-        "evaluations": result.evaluations,
-        "seconds": result.seconds,
-        "solver_result": result.solver_result,
-        "scenes": list(scenes),
-        "groundtruth": list(sidecars),
+        "evaluations": r.evaluations,
+        "seconds": r.seconds,
+        "solver_result": r.solver_result,
+        "scenes": list(p.scenes),
+        "groundtruth": list(p.sidecars),
     }
     if g is not None:
-        params.update(mse_grid=m_g["mse"], evaluations_grid=g.evaluations, seconds_grid=g.seconds)
+        params.update(mse_grid=m_g["mse"], evaluations_grid=g.evaluations,
+                      seconds_grid=g.seconds)
+    hlsl = hlsl_constants(params, p.scenes)
     os.makedirs(out, exist_ok=True)
-    save_report_png(
-        os.path.join(out, "report.png"),
-        targets,
-        img_d,
-        img_f,
-        view_names,
-        title=f"HDAO fit: {', '.join(scenes)}  quality {quality}  kernel scale {ks[0]:g}",
-    )
-    save_params(os.path.join(out, "params.json"), params)
-    write_json(
-        os.path.join(out, "run.json"),
-        {
-            "scenes": list(scenes),
-            "quality": quality,
-            "solver": solver,
-            "kernel_scale_candidates": [list(c) for c in candidates],
-            "searched": result.searched,
-            "stages": [vars(s) for s in result.stages],
-            "views": view_names,
-            "mse_views_fitted": result.mse_views,
-            "seconds_total": time.perf_counter() - t_start,
-        },
-    )
+    save_report_png(os.path.join(out, "report.png"), p.targets, img_d, img_f, p.view_names,
+                    title=f"HDAO fit: {', '.join(p.scenes)}  quality {q}  kernel scale "
+                    f"{ks[0]:g}")
+    write_text(os.path.join(out, "hdao_constants.hlsl"), hlsl)
+    write_json(os.path.join(out, "run.json"), {
+        "scenes": list(p.scenes), "views": p.view_names, "quality": q, "solver": r.solver,
+        "kernel_scale_candidates": [list(c) for c in candidates], "searched": r.searched,
+        "stages": [vars(s) for s in r.stages], "mse_views_fitted": r.mse_views,
+        "seconds_total": time.perf_counter() - t_start,
+    })
+    save_params(os.path.join(out, "params.json"), params)  # last: its presence means done
+    echo(f"== {', '.join(p.scenes)} ({len(p.targets)} view(s), {w}x{h})")
     echo(table(rows))
-    echo(
-        f"kernel scale {ks[0]:g} x {ks[1]:g} at {res[0]}x{res[1]} (searched "
-        f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {result.solver_result}"
-    )
-    echo(
-        f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
-        f"{m_f['mse'] / m_d['mse']:.2f}x; wrote {out}/params.json, report.png"
-    )
-    return params
+    echo(f"kernel scale {ks[0]:g} x {ks[1]:g} at {w}x{h} (searched "
+         f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {r.solver_result}")
+    echo(f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
+         f"{m_f['mse'] / m_d['mse']:.2f}x; wrote {out}/params.json, hdao_constants.hlsl, "
+         "report.png")
+    echo(hlsl)
+    return params, rows
+
+
+def _summary(summary) -> str:
+    lines = ["| scene | MSE default | MSE fitted | ratio | MSE grid | kernel scale |",
+             "|---|---|---|---|---|---|"]
+    for label, params, _ in summary:
+        grid = f"{params['mse_grid']:.6f}" if "mse_grid" in params else "-"
+        lines.append(f"| {label} | {params['mse_default']:.6f} | {params['mse_fitted']:.6f} | "
+                     f"{params['mse_fitted'] / params['mse_default']:.2f}x | {grid} | "
+                     f"{params['kernel_scale'][0]:g} |")
+    return "\n".join(lines) + "\n"
+
+
+def fit_targets(targets, radii, sidecars, *, scenes, view_names=None, **kwargs):
+    """One shared set over prepared targets (tests, notebooks); see `fit_problems`."""
+    names = list(view_names or [f"view{i}" for i in range(len(targets))])
+    p = Problem("+".join(scenes), list(scenes), list(targets), names, list(radii),
+                list(sidecars))
+    return fit_problems([p], **kwargs)[0]

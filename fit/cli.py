@@ -203,6 +203,13 @@ def _kernel_scale(text: str) -> tuple[float, float]:
     return (vals[0], vals[-1])
 
 
+def _channels(text: str) -> tuple[str, str, str]:
+    parts = tuple(text.split(","))
+    if len(parts) != 3 or not all(parts):
+        raise argparse.ArgumentTypeError(f"expected three channel names X,Y,Z, got {text!r}")
+    return parts  # type: ignore[return-value]
+
+
 def fit_parser() -> argparse.ArgumentParser:
     from .app import DEFAULT_RESOLUTION, DEFAULT_SPP
     from .scenes import BUILTIN, DEFAULT_SCENE
@@ -212,43 +219,75 @@ def fit_parser() -> argparse.ArgumentParser:
         prog="hdao-fit",
         description=(
             "Fit HDAO's reject radius, accept radius and intensity (plus normal scale and accept "
-            "angle on scenes that declare normals) to ray-traced AO. Renders the ground truth "
-            "with Mitsuba 3 (or reuses it from --cache), fits with optimistix in soft mode under "
-            "a temperature continuation, and reports the exact (hard) shader's error against "
-            "the sample's defaults and a grid search. With no arguments: the default scene at "
-            f"{DEFAULT_RESOLUTION[0]}x{DEFAULT_RESOLUTION[1]}."
+            "angle where there are normals) to ray-traced AO, and hand the constants to the "
+            "engine. Scenes are rendered with Mitsuba 3 (or reused from --cache); an engine's "
+            "own buffers are read from EXR (--depth/--reference). The fit runs optimistix in "
+            "soft mode under a temperature continuation and reports the exact (hard) shader's "
+            "error against the sample's defaults and a grid search. Writes params.json, "
+            "hdao_constants.hlsl, report.png and run.json. With no arguments: every view of "
+            f"the default scene at {DEFAULT_RESOLUTION[0]}x{DEFAULT_RESOLUTION[1]}."
         ),
     )
-    p.add_argument("--scene", action="append", metavar="NAME|PATH.xml",
-                   help=f"scene to fit, repeatable: one shared parameter set is fitted over all "
-                   f"of them (mean error). Built-ins: {', '.join(BUILTIN)}; default "
+    s = p.add_argument_group("scenes (Mitsuba ground truth)")
+    s.add_argument("--scene", action="append", metavar="NAME|PATH.xml",
+                   help=f"scene to fit, repeatable: one shared parameter set over all of them "
+                   f"(mean error) unless --per-scene. Built-ins: {', '.join(BUILTIN)}; default "
                    f"{DEFAULT_SCENE}")
-    p.add_argument("--resolution", default=f"{DEFAULT_RESOLUTION[0]}x{DEFAULT_RESOLUTION[1]}",
+    s.add_argument("--per-scene", action="store_true",
+                   help="one parameter set per --scene, written to OUT/<scene>/ plus "
+                   "OUT/summary.md; scenes of equal shapes are solved together with jax.vmap")
+    s.add_argument("--views", type=int, default=None,
+                   help="how many views of each scene to fit together (default: all)")
+    s.add_argument("--resolution", default=f"{DEFAULT_RESOLUTION[0]}x{DEFAULT_RESOLUTION[1]}",
                    metavar="W[xH]", help="fitting resolution (default %(default)s)")
-    p.add_argument("--spp", type=int, default=DEFAULT_SPP,
+    s.add_argument("--spp", type=int, default=DEFAULT_SPP,
                    help="ground-truth AO rays per pixel (default %(default)s)")
-    p.add_argument("--radius", type=float, default=None,
-                   help="world-space AO radius of the ground truth (default: the scene's)")
-    p.add_argument("--seed", type=int, default=0, help="ground-truth random seed (default 0)")
-    p.add_argument("--views", type=int, default=1,
-                   help="views of each scene to fit together (default %(default)s)")
-    p.add_argument("--quality", type=int, default=4, choices=(1, 2, 3, 4),
+    s.add_argument("--seed", type=int, default=0, help="ground-truth random seed (default 0)")
+    s.add_argument("--cache", default="out/cache",
+                   help="ground-truth cache directory (default %(default)s)")
+    s.add_argument("--weighting", choices=("uniform", "inverse_variance"), default="uniform",
+                   help="residual weights: uniform, or 1 / (AO.var + floor)")
+    b = p.add_argument_group("own buffers (EXR)")
+    b.add_argument("--depth", action="append", metavar="D.exr",
+                   help="depth buffer, repeatable (one per view, paired in order with "
+                   "--reference); channel Z, else Y, else R")
+    b.add_argument("--reference", action="append", metavar="AO.exr",
+                   help="reference AO of the same view; channel AO, else Y, else R")
+    b.add_argument("--normals", action="append", metavar="N.exr",
+                   help="camera-space normals per view; channels N.X/N.Y/N.Z, else R/G/B")
+    b.add_argument("--mask", action="append", metavar="M.exr",
+                   help="per-view mask, channel mask: 1 where HDAO applies")
+    b.add_argument("--depth-kind", choices=("hardware", "reversed", "linear"), default="linear",
+                   help="depth encoding: hardware (0 near, 1 far), reversed (1 near, 0 far) or "
+                   "linear camera Z; the far-plane clear value is sky (default %(default)s)")
+    b.add_argument("--near", type=float, help="near plane (hardware / reversed depth)")
+    b.add_argument("--far", type=float, help="far plane (hardware / reversed depth)")
+    b.add_argument("--fov", type=float, default=None,
+                   help="horizontal field of view in degrees; with --radius, narrows the "
+                   "kernel-scale search to the AO radius projected to pixels")
+    b.add_argument("--depth-channel", help="depth channel name (instead of Z/Y/R)")
+    b.add_argument("--reference-channel", help="reference AO channel name (instead of AO/Y/R)")
+    b.add_argument("--normals-channels", type=_channels, metavar="X,Y,Z",
+                   help="normal channel names (instead of N.X,N.Y,N.Z / R,G,B)")
+    b.add_argument("--mask-channel", help="mask channel name (instead of mask)")
+    f = p.add_argument_group("fit")
+    f.add_argument("--radius", type=float, default=None,
+                   help="world-space AO radius: of the ground truth render (default: the "
+                   "scene's), or of the reference for own buffers (with --fov)")
+    f.add_argument("--quality", type=int, default=4, choices=(1, 2, 3, 4),
                    help="HDAO rings, 1..4 (default %(default)s)")
-    p.add_argument("--kernel-scale", type=_kernel_scale, default=None, metavar="SX[,SY]",
+    f.add_argument("--kernel-scale", type=_kernel_scale, default=None, metavar="SX[,SY]",
                    help="fix the kernel scale at this resolution instead of searching a few "
                    "scales around the AO radius projected to pixels")
-    p.add_argument("--solver", choices=SOLVERS, default="lm",
+    f.add_argument("--solver", choices=SOLVERS, default="lm",
                    help="lm: Levenberg-Marquardt (default), gn: Gauss-Newton, dogleg, bfgs "
                    "(on the summed squares)")
-    p.add_argument("--weighting", choices=("uniform", "inverse_variance"), default="uniform",
-                   help="residual weights: uniform, or 1 / (AO.var + floor)")
-    p.add_argument("--no-grid", action="store_true",
+    f.add_argument("--no-grid", action="store_true",
                    help="skip the grid-search baseline (the report then omits it)")
-    p.add_argument("--out", default="out/fit",
-                   help="directory for params.json, report.png, run.json (default %(default)s)")
-    p.add_argument("--cache", default="out/cache",
-                   help="ground-truth cache directory (default %(default)s)")
-    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    f.add_argument("--out", default="out/fit",
+                   help="directory for params.json, hdao_constants.hlsl, report.png, run.json "
+                   "(default %(default)s)")
+    f.add_argument("--no-progress", action="store_true", help="hide progress bars")
     return p
 
 
@@ -259,29 +298,49 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from hdao_diff import HDAOError
 
-    from .app import run_fit
+    from .app import run_fit, run_fit_buffers
+    from .buffers import BufferError
     from .exr import EXRError
     from .groundtruth import parse_resolution
     from .scenes import DEFAULT_SCENE, SceneError
 
+    common = dict(
+        quality=args.quality,
+        kernel_scale=args.kernel_scale,
+        solver=args.solver,
+        grid=not args.no_grid,
+        out=args.out,
+        progress=False if args.no_progress else None,
+    )
     try:
-        run_fit(
-            args.scene or [DEFAULT_SCENE],
-            resolution=parse_resolution(args.resolution),
-            spp=args.spp,
-            radius=args.radius,
-            seed=args.seed,
-            views=args.views,
-            quality=args.quality,
-            kernel_scale=args.kernel_scale,
-            solver=args.solver,
-            grid=not args.no_grid,
-            weighting=args.weighting,
-            out=args.out,
-            cache=args.cache,
-            progress=False if args.no_progress else None,
-        )
-    except (HDAOError, SceneError, EXRError, ValueError, OSError, RuntimeError) as exc:
+        if args.depth or args.reference:
+            if args.scene or args.per_scene:
+                raise ValueError("--depth/--reference fit own buffers: drop --scene/--per-scene")
+            channels = {k: getattr(args, k) for k in (
+                "depth_channel", "reference_channel", "normals_channels", "mask_channel")
+                if getattr(args, k)}
+            run_fit_buffers(
+                args.depth or [], args.reference or [], normals=args.normals, mask=args.mask,
+                depth_kind=args.depth_kind, near=args.near, far=args.far, radius=args.radius,
+                fov=args.fov, channels=channels, **common,
+            )
+        else:
+            if args.per_scene and not args.scene:
+                raise ValueError("--per-scene needs one or more --scene")
+            run_fit(
+                args.scene or [DEFAULT_SCENE],
+                resolution=parse_resolution(args.resolution),
+                spp=args.spp,
+                radius=args.radius,
+                seed=args.seed,
+                views=args.views,
+                per_scene=args.per_scene,
+                weighting=args.weighting,
+                cache=args.cache,
+                **common,
+            )
+    except (HDAOError, SceneError, EXRError, BufferError, ValueError, OSError,
+            RuntimeError) as exc:
         print(f"hdao-fit: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -180,6 +180,13 @@ def write_json(path: str | os.PathLike[str], data: Mapping[str, Any]) -> None:
         os.fsync(f.fileno())
 
 
+def write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write a text file (HLSL, Markdown) atomically."""
+    with atomic_path(path, os.path.splitext(os.fspath(path))[1]) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+
+
 def read_json(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     """The JSON object at ``path``, or ``None`` when it is missing or not a valid JSON object."""
     try:

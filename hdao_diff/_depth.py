@@ -28,18 +28,21 @@ def check_depth_values(kind: str, has_nan, dmin, dmax, near, far) -> None:
 def linearize(ops, d, near, far, kind: str):
     """z = Q * near / (Q - d), Q = far / (far - near); the clear value (1, or 0 reversed) -> +inf.
 
-    Precision: in float32 a hardware depth one ulp below 1 (1 - 6e-8) already maps to a finite Z,
-    but dz/dd = z^2 (far - near) / (far * near) grows quadratically, so distant Z carries a
-    relative error of about 6e-8 * z * (far - near) / (far * near); see the README.
+    Evaluated as z = near / (a + e * (1 - a)) with a = near / far and e = 1 - d (hardware) or
+    e = d (reversed): the same function, but without the cancellation of Q - d near the far
+    plane (1 - d is exact in floating point for d >= 0.5, and a reversed buffer's e is the stored
+    value itself), so float32 linearisation keeps a relative error of a few ulps at every depth.
+    What no formula can recover is the buffer's own quantisation: float32 hardware depth near 1
+    is spaced 6e-8 apart, i.e. relative Z steps of 6e-8 * z * (far - near) / (far * near); see the
+    README ("Numerical guarantees").
     """
     check_choice("kind", kind, DEPTH_KINDS)
     if kind == "linear":
         return d
     near, far = check_near_far(near, far)
-    if kind == "reversed":
-        d = 1.0 - d
-    sky = d >= 1.0
-    d_safe = ops.where(sky, 0.0, d)  # keeps Q - d away from 0 so gradients stay finite
-    q = far / (far - near)
-    z = (q * near) / (q - d_safe)
+    e = d if kind == "reversed" else 1.0 - d
+    sky = e <= 0.0
+    e_safe = ops.where(sky, 1.0, e)  # keeps the denominator away from 0: finite gradients
+    a = near / far
+    z = near / (a + e_safe * (1.0 - a))
     return ops.where(sky, math.inf, z)

@@ -84,7 +84,12 @@ def check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
 
 
 def check_near_far(near: float, far: float) -> tuple[float, float]:
-    n, f = float(near), float(far)
+    try:
+        n, f = float(near), float(far)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"near, far: expected real numbers 0 < near < far, got near={near!r}, far={far!r}"
+        ) from None
     if not (math.isfinite(n) and math.isfinite(f)) or not 0 < n < f:
         raise ParameterError(f"near, far: expected finite 0 < near < far, got near={n}, far={f}")
     return n, f

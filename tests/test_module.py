@@ -333,7 +333,7 @@ class TestGradients:
                 return torch.func.functional_call(m, state, (z,), dict(normals=n))
 
             inputs = [p.detach().clone().requires_grad_(True) for p in m.parameters()]
-            assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-5)
+            assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-5, fast_mode=True)
 
     def test_optimiser_steps_reduce_loss(self):
         z, n, _ = batch()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
@@ -15,8 +16,14 @@ def linearize_depth(depth: Float[ArrayLike, "..."], near: float, far: float, kin
                     ) -> Float[Array, "..."]:
     """Camera-space Z from a depth buffer (see `hdao_diff.torch.linearize_depth`)."""
     d = _ops.float_input("depth", depth)
-    if not _ops.is_traced(d):
-        _depth.check_depth_values(kind, jnp.isnan(d).any(), d.min(), d.max(), near, far)
+    has_nan = jnp.isnan(d).any()
+    if not _ops.is_traced(has_nan):
+        _depth.check_depth_values(kind, has_nan, d.min(), d.max(), near, far)
+    else:  # under jit: the same checks as run-time errors (eqx.error_if)
+        _depth.check_depth_values(kind, False, 1.0, 1.0, near, far)  # kind, near, far only
+        d = eqx.error_if(d, has_nan, "depth: expected no NaN values")
+        out = (d <= 0) if kind == "linear" else (d < 0) | (d > 1)
+        d = eqx.error_if(d, out.any(), f"depth: {kind} depth out of range (see linearize_depth)")
     return _depth.linearize(_ops, d, near, far, kind)
 
 
@@ -26,7 +33,9 @@ def resolve_msaa(z_samples: Float[ArrayLike, "S H W"], mode: str = "min") -> Flo
     if not hasattr(z_samples, "shape"):
         raise _ops.ShapeError(f"z_samples: expected an array, got {type(z_samples).__name__}")
     image_size("z_samples", tuple(z_samples.shape), ("S",), 0)
-    z = _ops.float_input("z_samples", z_samples)
+    if z_samples.shape[0] < 1:
+        raise _ops.ShapeError(f"z_samples: expected S >= 1 samples, got shape {z_samples.shape}")
+    z = _ops.no_nan("z_samples", _ops.float_input("z_samples", z_samples))
     if mode == "min":
         return z.min(axis=0)
     if mode == "max":

@@ -71,9 +71,7 @@ def hdao(
         image_size("normals", tuple(normals.shape), (), 3)
         same_size("normals", tuple(normals.shape[1:]), "z", (h, w))
         n = _ops.float_input("normals", normals, z.dtype)
-        n = _ops.no_nan("normals", n)
-        if not _ops.is_traced(n) and not bool(jnp.isfinite(n).all()):
-            raise _ops.NonFiniteError("normals: expected finite values")
+        n = _ops.no_nan("normals", n, finite=True)
         ns = _ops.scalar("normal_scale", normal_scale, z)
         ang = _ops.scalar("accept_angle", accept_angle, z)
     m = None

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import check_float, compute_dtype_name
-from .._errors import NonFiniteError, ShapeError
+from .._errors import NonFiniteError, ParameterError, ShapeError
 from .._params import check_param_value
 
 xp = jnp
@@ -76,19 +76,34 @@ def float_input(name: str, a, dtype=None):
     return jnp.asarray(a, dtype=dtype)
 
 
-def no_nan(name: str, a, allow_neg_inf: bool = False):
-    """Eager: a typed error now. Traced (jit): an `eqx.error_if` that raises at run time."""
-    bad = jnp.isnan(a) if allow_neg_inf else jnp.isnan(a) | (a == -jnp.inf)
-    if is_traced(a):
-        return eqx.error_if(a, bad.any(), f"{name}: expected no NaN or -inf values")
+def no_nan(name: str, a, allow_neg_inf: bool = False, finite: bool = False):
+    """Eager: a typed error now. Traced (jit): an `eqx.error_if` that raises at run time.
+
+    finite=True forbids +inf too. Whether to check now is decided on `bad`, not on `a`: under
+    `jit` even a concrete (closed-over) array gives a traced `bad`.
+    """
+    if finite:
+        bad, what = ~jnp.isfinite(a), "finite values (no NaN or inf)"
+    else:
+        bad = jnp.isnan(a) if allow_neg_inf else jnp.isnan(a) | (a == -jnp.inf)
+        what = "no NaN values" if allow_neg_inf else "no NaN or -inf values"
+    if is_traced(bad):
+        return eqx.error_if(a, bad.any(), f"{name}: expected {what}")
     if bool(bad.any()):
-        raise NonFiniteError(f"{name}: expected no NaN or -inf values, found {int(bad.sum())}")
+        raise NonFiniteError(f"{name}: expected {what}, found {int(bad.sum())} bad value(s)")
     return a
 
 
 def scalar(name: str, v, like):
     if hasattr(v, "shape") and np.size(v) != 1:
         raise ShapeError(f"{name}: expected a float or a 0-d array, got shape {np.shape(v)}")
+    if not is_traced(v):  # a concrete value (also one closed over under jit): check it now
+        try:
+            f = float(np.asarray(v))
+        except (TypeError, ValueError):
+            raise ParameterError(f"{name}: expected a real number, got {v!r}") from None
+        check_param_value(name, f)
+        return jnp.asarray(v, dtype=like.dtype).reshape(())
     a = jnp.asarray(v, dtype=like.dtype).reshape(())
     if is_traced(a):
         lo = {"reject_radius": 0.0}.get(name)

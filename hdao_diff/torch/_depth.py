@@ -18,7 +18,8 @@ def linearize_depth(depth: torch.Tensor, near: float, far: float, kind: str) -> 
     """
     d = _ops.float_input("depth", depth)
     if _ops.eager():
-        _depth.check_depth_values(kind, _ops.xp.isnan(d).any(), d.min(), d.max(), near, far)
+        dd = d.detach()
+        _depth.check_depth_values(kind, dd.isnan().any(), dd.min(), dd.max(), near, far)
     return _depth.linearize(_ops, d, near, far, kind)
 
 
@@ -29,7 +30,12 @@ def resolve_msaa(z_samples: torch.Tensor, mode: str = "min") -> torch.Tensor:
         raise _ops.ShapeError(f"z_samples: expected a torch.Tensor, got {type(z_samples)}")
     if z_samples.dim() != 4:
         image_size("z_samples", tuple(z_samples.shape), ("B", "S"), 0)
+    if z_samples.shape[1] < 1:
+        raise _ops.ShapeError(
+            f"z_samples: expected S >= 1 samples at dim 1, got shape {tuple(z_samples.shape)}"
+        )
     z = _ops.float_input("z_samples", z_samples)
+    _ops.no_nan("z_samples", z)
     if mode == "min":
         return z.amin(dim=1, keepdim=True)
     if mode == "max":

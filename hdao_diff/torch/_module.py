@@ -32,7 +32,8 @@ class HDAO(nn.Module):
 
     Options: quality 1..4; kernel_scale None (the shader's W/1024, H/768) or (sx, sy) used at every
     size, or, after `from_params`, the fitted scale rescaled from `kernel_scale_resolution` to the
-    input size; depth_kind "linear" | "hardware" | "reversed" (the last two need near, far);
+    input size; depth_kind "linear" | "hardware" | "reversed" (the last two need near, far;
+    linear ignores them);
     msaa_resolve "min" | "max" | "sample0"; temperature None (exact shader) or a float > 0 (soft,
     differentiable in the radii); blur None, True, an odd kernel size, or a dict of
     `hdao_diff._module.Blur` fields (kornia's joint bilateral filter guided by camera Z).
@@ -40,6 +41,10 @@ class HDAO(nn.Module):
     forward(depth, normals=None, mask=None, color=None): depth (B, 1, H, W) or MSAA samples
     (B, S, H, W), S in 2, 4, 8 (linearised, then resolved); normals (B, 3, H, W); mask (B, 1, H, W)
     bool; color (B, C, H, W). Returns AO (B, 1, H, W), or color * AO in color's dtype.
+
+    `torch.compile(module, fullgraph=True)` traces forward (blur and MSAA included) without graph
+    breaks: the value checks (NaN, ranges) are skipped while compiling; each input size compiles
+    once, since the gather offsets are Python ints derived from it.
     """
 
     reject_radius = _value("reject_radius")
