@@ -1,0 +1,376 @@
+"""Time and memory of hdao-diff against the plain reference; writes docs/benchmarks.md.
+
+    python -m benchmarks.bench            # the full table (about 15 minutes on 2 cores)
+    python -m benchmarks.bench --quick    # small sizes, a minute or two
+
+Every case runs in a worker process (`--worker ...`) so that torch and JAX never share the CPU:
+- torch times: one process; warm up (which compiles) first, then the median of timed calls;
+- torch memory: one process per (implementation, size), with MALLOC_MMAP_THRESHOLD_ fixed so
+  that glibc hands freed buffers back; before each measured call the high-water mark is reset
+  (5 -> /proc/self/clear_refs) and the extra peak is VmHWM - VmRSS across that call. (The
+  threshold slows allocation, which is why times come from the other process.)
+- JAX: times, plus XLA's own account of the extra memory (`temp_size_in_bytes`) per compiled
+  function, and Levenberg-Marquardt steps per second (optimistix) at 256x256 quality 4.
+All cases use kernel_scale (1, 1) (the 1024x768 footprint at every size), float32, no normals.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REJECT, ACCEPT, INTENSITY, TEMPERATURE = 0.07, 0.00312, 2.14, 0.1
+KS = (1.0, 1.0)
+FULL = {
+    "sizes": [(256, 256, 1), (256, 256, 4), (1024, 768, 1), (1024, 768, 2), (1024, 768, 3),
+              (1024, 768, 4), (1920, 1080, 1), (1920, 1080, 4)],
+    "ref": (1024, 768),
+    "lm": (256, 256),
+}
+QUICK = {
+    "sizes": [(128, 128, 1), (128, 128, 4), (256, 192, 1), (256, 192, 4)],
+    "ref": (256, 192),
+    "lm": (96, 96),
+}
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def scene(w: int, h: int):
+    """Smooth random waves plus noise around Z = 2 (many valleys inside the default radii)."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    rows, cols = np.mgrid[0:h, 0:w].astype(np.float64)
+    z = np.full((h, w), 2.0)
+    for _ in range(4):
+        kx, ky = rng.uniform(-0.8, 0.8, size=2)
+        z += 0.15 / 4 * np.sin(kx * cols + ky * rows + rng.uniform(0, 2 * np.pi))
+    z += 0.03 * rng.standard_normal((h, w))
+    return z.astype(np.float32)
+
+
+def _cases(cfg):
+    """(impl, mode, pass, w, h, q): the fast path everywhere, the plain one at the ref size."""
+    out = []
+    for w, h, q in cfg["sizes"]:
+        impls = ("fast", "plain") if (w, h) == cfg["ref"] else ("fast",)
+        for impl in impls:
+            for mode in ("hard", "soft"):
+                for pas in ("forward", "forward+backward") if mode == "soft" else ("forward",):
+                    out.append((impl, mode, pas, w, h, q))
+    return out
+
+
+def _median_time(fn, budget_s=4.0, reps=5):
+    fn()  # warm-up: compiles (torch.compile / XLA), touches the allocator
+    ts = []
+    t_end = time.perf_counter() + budget_s
+    while len(ts) < reps and (len(ts) < 2 or time.perf_counter() < t_end):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+# --- torch -----------------------------------------------------------------------------------
+
+
+def _torch_call(impl, mode, pas, w, h, q):
+    """A no-argument function running one case, with its inputs allocated now."""
+    import torch
+
+    import hdao_diff.torch as hdt
+
+    from . import _plain
+
+    z = torch.from_numpy(scene(w, h))[None, None]
+    grad = pas == "forward+backward"
+    t = TEMPERATURE if mode == "soft" else None
+
+    def run():
+        zz = z.clone().requires_grad_(grad)
+        ps = [torch.tensor(v, requires_grad=grad) for v in (REJECT, ACCEPT, INTENSITY)]
+        with torch.set_grad_enabled(grad):
+            if impl == "fast":
+                ao = hdt.hdao(zz, *ps, quality=q, kernel_scale=KS, temperature=t)
+            else:
+                ao = _plain.torch_hdao(zz, *ps, q, KS, t)
+            if grad:
+                return torch.autograd.grad(ao.sum(), [zz, *ps])
+            return ao
+
+    return run
+
+
+def worker_torch_time(cfg):
+    for case in _cases(cfg):
+        run = _torch_call(*case)
+        t0 = time.perf_counter()
+        run()
+        first = time.perf_counter() - t0
+        ms = 1e3 * _median_time(run, budget_s=3.0 if case[0] == "fast" else 1.0)
+        print(json.dumps({"case": case, "ms": ms, "first_ms": 1e3 * first}), flush=True)
+
+
+def _status_kb(key):
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1])
+    raise KeyError(key)
+
+
+def worker_torch_mem(cfg, impl, w, h):
+    import gc
+
+    for case in _cases(cfg):
+        if case[0] != impl or case[3:5] != (w, h):
+            continue
+        run = _torch_call(*case)
+        run()
+        run()
+        gc.collect()
+        Path("/proc/self/clear_refs").write_text("5")
+        rss = _status_kb("VmRSS")
+        out = run()
+        hwm = _status_kb("VmHWM")
+        del out
+        print(json.dumps({"case": case, "extra_bytes": 1024 * (hwm - rss)}), flush=True)
+
+
+# --- JAX -------------------------------------------------------------------------------------
+
+
+def _jax_fns(impl, mode, q, w, h):
+    import jax
+    import jax.numpy as jnp
+
+    import hdao_diff.jax as hdj
+
+    from . import _plain
+
+    t = TEMPERATURE if mode == "soft" else None
+
+    def f(z, p):
+        if impl == "fast":
+            return hdj.hdao(z, p[0], p[1], p[2], quality=q, kernel_scale=KS, temperature=t)
+        return _plain.jax_hdao(z, p[0], p[1], p[2], q, KS, t)
+
+    fns = {"forward": f}
+    if mode == "soft":
+        fns["forward+backward"] = jax.grad(lambda z, p: f(z, p).sum(), argnums=(0, 1))
+        fns["jacfwd (3 params)"] = lambda z, p: jax.jacfwd(f, argnums=1)(z, p)
+    z = jnp.asarray(scene(w, h))
+    p = jnp.asarray([REJECT, ACCEPT, INTENSITY], dtype=jnp.float32)
+    return fns, (z, p)
+
+
+def worker_jax(cfg):
+    import jax
+
+    for impl, mode, _, w, h, q in _cases(cfg):
+        if _ == "forward+backward":
+            continue  # one entry per (impl, mode, size): all its passes below
+        fns, args = _jax_fns(impl, mode, q, w, h)
+        for pas, fn in fns.items():
+            t0 = time.perf_counter()
+            compiled = jax.jit(fn).lower(*args).compile()
+            compile_s = time.perf_counter() - t0
+            temp = compiled.memory_analysis().temp_size_in_bytes
+            ms = 1e3 * _median_time(lambda c=compiled: jax.block_until_ready(c(*args)))
+            case = (impl, mode, pas, w, h, q)
+            print(json.dumps({"case": case, "ms": ms, "extra_bytes": temp,
+                              "first_ms": 1e3 * compile_s}), flush=True)
+    print(json.dumps({"lm": lm_rate(*cfg["lm"])}), flush=True)
+
+
+def lm_rate(w, h, steps=10):
+    """Levenberg-Marquardt steps per second: residual = soft hdao(z; exp(u)) - target."""
+    import jax
+    import jax.numpy as jnp
+    import optimistix as optx
+
+    import hdao_diff.jax as hdj
+
+    z = jnp.asarray(scene(w, h))
+
+    def ao(u):
+        return hdj.hdao(z, *jnp.exp(u), quality=4, kernel_scale=KS, temperature=TEMPERATURE)
+
+    target = ao(jnp.log(jnp.asarray([REJECT, ACCEPT, INTENSITY])))
+    y0 = jnp.log(jnp.asarray([0.05, 0.005, 1.5]))
+
+    @jax.jit
+    def solve(y0):
+        sol = optx.least_squares(lambda u, _: ao(u) - target,
+                                 optx.LevenbergMarquardt(rtol=1e-9, atol=1e-9), y0,
+                                 max_steps=steps, throw=False)
+        return sol.value, sol.stats["num_steps"]
+
+    jax.block_until_ready(solve(y0))
+    t0 = time.perf_counter()
+    _, n = jax.block_until_ready(solve(y0))
+    dt = time.perf_counter() - t0
+    return {"size": [w, h], "steps": int(n), "s": dt, "steps_per_s": int(n) / dt}
+
+
+# --- orchestration and the table -------------------------------------------------------------
+
+
+def _worker(args, env=None):
+    cmd = [sys.executable, "-m", "benchmarks.bench", *args]
+    res = subprocess.run(cmd, cwd=ROOT, env={**os.environ, **(env or {})}, check=True,
+                         capture_output=True, text=True)
+    return [json.loads(line) for line in res.stdout.splitlines() if line.startswith("{")]
+
+
+def _machine():
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import jax
+    import torch
+
+    return (f"{cpu}, {os.cpu_count()} cores, Linux {platform.release()}; torch {torch.__version__}"
+            f", jax {jax.__version__}; shared with other jobs (times are noisy, ratios come from "
+            f"one run)")
+
+
+def collect(cfg):
+    cache = tempfile.mkdtemp(prefix="hdao-inductor-")  # cold compile times in the time worker
+    env = {"TORCHINDUCTOR_CACHE_DIR": cache}
+    rows: dict[tuple, dict] = {}
+    t0 = time.perf_counter()
+    for r in _worker(["--worker", "torch-time"] + (["--quick"] if cfg is QUICK else []), env):
+        rows[("torch", *r["case"])] = {"ms": r["ms"], "first_ms": r["first_ms"]}
+    print(f"torch times: {time.perf_counter() - t0:.0f} s", flush=True)
+    groups = sorted({(c[0], c[3], c[4]) for c in _cases(cfg)})
+    for impl, w, h in groups:
+        args = ["--worker", "torch-mem", "--impl", impl, "--size", f"{w}x{h}"]
+        mem_env = {**env, "MALLOC_MMAP_THRESHOLD_": "65536"}
+        for r in _worker(args + (["--quick"] if cfg is QUICK else []), mem_env):
+            rows[("torch", *r["case"])]["extra_bytes"] = r["extra_bytes"]
+    print(f"torch memory: {time.perf_counter() - t0:.0f} s", flush=True)
+    lm = None
+    for r in _worker(["--worker", "jax"] + (["--quick"] if cfg is QUICK else [])):
+        if "lm" in r:
+            lm = r["lm"]
+        else:
+            rows[("jax", *r["case"])] = r
+    print(f"jax: {time.perf_counter() - t0:.0f} s", flush=True)
+    return rows, lm
+
+
+def _fmt_mb(b):
+    return "" if b is None else f"{b / 2**20:.0f}"
+
+
+def render(rows, lm, cfg, wall_s):
+    rw, rh = cfg["ref"]
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Generated by `python -m benchmarks.bench{' --quick' if cfg is QUICK else ''}` "
+        f"({wall_s / 60:.1f} min). Machine: {_machine()}.",
+        "",
+        "float32, kernel_scale (1, 1), no normals, soft temperature 0.1. `forward+backward`: "
+        "gradients w.r.t. depth and the 3 parameters; `jacfwd`: the forward-mode Jacobian "
+        "w.r.t. the 3 parameters. Hard mode has zero derivatives, so only its forward is timed. "
+        f"`speed-up` = plain reference time / this time (plain runs at {rw}x{rh} only). "
+        "`extra MB`: torch VmHWM - VmRSS across the call; JAX XLA's temp_size_in_bytes. "
+        "`first ms`: the first call (torch: includes torch.compile, cold cache; JAX: "
+        "lower+compile).",
+        "",
+        "| backend | impl | mode | pass | size | quality | median ms | speed-up | extra MB "
+        "| first ms |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key in sorted(rows, key=lambda k: (k[0], k[1] != "fast", k[2], k[3], k[4] * k[5], k[6])):
+        be, impl, mode, pas, w, h, q = key
+        r = rows[key]
+        plain = rows.get((be, "plain", mode, pas, w, h, q))
+        sp = f"{plain['ms'] / r['ms']:.1f}x" if plain and impl == "fast" else ""
+        lines.append(f"| {be} | {impl} | {mode} | {pas} | {w}x{h} | {q} | {r['ms']:.1f} | {sp} | "
+                     f"{_fmt_mb(r.get('extra_bytes'))} | {r.get('first_ms', 0):.0f} |")
+    lines += ["", f"## Targets (at {rw}x{rh}, quality 4)", ""]
+    lines += [f"- {t}" for t in targets(rows, lm, cfg)]
+    return "\n".join(lines) + "\n"
+
+
+def targets(rows, lm, cfg):
+    w, h = cfg["ref"]
+    budget = 50 * w * h * 4
+
+    def ms(be, impl, mode, pas):
+        return rows[(be, impl, mode, pas, w, h, 4)]["ms"]
+
+    def mem(be, impl, mode, pas):
+        return rows[(be, impl, mode, pas, w, h, 4)].get("extra_bytes", float("nan"))
+
+    def line(what, value, ok, target):
+        return f"{what}: {value} (target {target}) {'**met**' if ok else '**NOT met**'}"
+
+    out = []
+    for be in ("torch", "jax"):
+        fwd = ms(be, "fast", "soft", "forward")
+        sp = ms(be, "plain", "soft", "forward") / fwd
+        need = 4.0 if be == "torch" else 1.0
+        out.append(line(f"{be} soft forward speed-up over the plain reference", f"{sp:.1f}x",
+                        sp >= need, f">= {need:g}x"))
+        fb = ms(be, "fast", "soft", "forward+backward") / fwd
+        out.append(line(f"{be} forward+backward / forward", f"{fb:.2f}", fb <= 3, "<= 3"))
+        if be == "jax":
+            jf = ms(be, "fast", "soft", "jacfwd (3 params)") / fwd
+            out.append(line("jax jacfwd (3 params) / forward", f"{jf:.2f}", jf <= 4, "<= 4"))
+        hd = ms(be, "fast", "hard", "forward") / fwd
+        out.append(line(f"{be} hard / soft forward", f"{hd:.2f}", hd <= 1 / 3, "<= 0.33"))
+        m = mem(be, "fast", "soft", "forward+backward")
+        mp = mem(be, "plain", "soft", "forward+backward")
+        out.append(line(f"{be} forward+backward extra peak memory", f"{m / 2**20:.0f} MB "
+                        f"(plain: {mp / 2**20:.0f} MB)", m <= budget,
+                        f"<= 50*H*W*4 = {budget / 2**20:.0f} MB"))
+    if lm:
+        out.append(line(f"Levenberg-Marquardt steps/s at {lm['size'][0]}x{lm['size'][1]} q4 "
+                        f"(jax, float32, {lm['steps']} steps)", f"{lm['steps_per_s']:.1f}",
+                        lm["steps_per_s"] >= 5, ">= 5"))
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"))
+    ap.add_argument("--worker", choices=["torch-time", "torch-mem", "jax"], help=argparse.SUPPRESS)
+    ap.add_argument("--impl", help=argparse.SUPPRESS)
+    ap.add_argument("--size", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    cfg = QUICK if a.quick else FULL
+    if a.worker == "torch-time":
+        return worker_torch_time(cfg)
+    if a.worker == "torch-mem":
+        w, h = (int(v) for v in a.size.split("x"))
+        return worker_torch_mem(cfg, a.impl, w, h)
+    if a.worker == "jax":
+        return worker_jax(cfg)
+    t0 = time.perf_counter()
+    rows, lm = collect(cfg)
+    text = render(rows, lm, cfg, time.perf_counter() - t0)
+    print(text)
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(text)
+
+
+if __name__ == "__main__":
+    main()
