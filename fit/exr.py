@@ -11,15 +11,15 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+
+from hdao_diff._atomic import atomic_path
 
 __all__ = [
     "EXRError",
@@ -39,29 +39,6 @@ class EXRError(ValueError):
     def __init__(self, path: str | os.PathLike[str] | None, message: str) -> None:
         self.path = None if path is None else os.fspath(path)
         super().__init__(f"{self.path}: {message}" if self.path else message)
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[str]:
-    """Yield a temp path in ``path``'s directory; on success rename it onto ``path``.
-
-    On an exception the temp file is removed and ``path`` is untouched. The temp name starts
-    with ``.`` and contains ``.tmp`` so nothing mistakes it for a finished file.
-    """
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{os.path.basename(path)}.", suffix=f".tmp{suffix}", dir=directory
-    )
-    os.close(fd)
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
-        raise
 
 
 def _check_channels(channels: Mapping[str, Any]) -> dict[str, np.ndarray]:

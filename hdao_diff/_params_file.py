@@ -12,13 +12,13 @@ import json
 import math
 import numbers
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._atomic import atomic_path
 from ._errors import ParameterError
 from ._params import check_param_value
 from ._pattern import check_quality
@@ -149,17 +149,10 @@ def save_params(path: str | os.PathLike, params: Mapping[str, Any]) -> None:
         text = json.dumps(out, indent=2, allow_nan=False) + "\n"
     except (TypeError, ValueError) as e:
         raise ParameterError(f"params: cannot write as strict JSON: {e}") from e
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def rescale_kernel_scale(
