@@ -16,7 +16,8 @@ Three measurements, each independent of the others:
   effect combination, on the study's own rendered buffers upsampled (nearest) to 1920x1080. The
   op has no data-dependent control flow, so the time depends on the size, quality and effects
   only; each row of the fit table takes the time of its own effects. The median of ``repeats``
-  runs after one compile-and-warm-up call.
+  runs after one compile-and-warm-up call; the runs go in rounds over every case, so a burst of
+  load from other processes falls on all cases alike.
 - ground truth: one scene at a small resolution rendered at every spp of ``--noise-spp``, and once
   at a reference spp (4x the largest, another seed); the RMS AO difference to the reference and
   ``sqrt(mean AO.var)`` (the estimator's own standard error) over valid pixels, and Mitsuba's
@@ -57,7 +58,7 @@ FULL: dict[str, Any] = {
     "noise_resolution": "64",
     "noise_spp": [64, 256, 1024, 4096],
     "time_resolution": "1920x1080",
-    "repeats": 5,
+    "repeats": 7,
     "temperature": 0.1,
 }
 
@@ -274,35 +275,42 @@ def frame_fn(effects: Any, quality: int, temperature: float | None) -> Callable:
     return jax.jit(f)
 
 
-def time_call(fn: Callable, args: Sequence[Any], repeats: int) -> tuple[float, list[float]]:
-    """(seconds of the first call: compile and warm-up, [seconds of each later call])."""
+def call_seconds(fn: Callable, args: Sequence[Any]) -> float:
+    """Wall seconds of one call, until its result is ready."""
     t0 = time.perf_counter()
     fn(*args).block_until_ready()
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn(*args).block_until_ready()
-        runs.append(time.perf_counter() - t0)
-    return first, runs
+    return time.perf_counter() - t0
 
 
 def frame_times(cfg, samples: Mapping[str, tuple[Any, Any, Any]], progress) -> list[dict]:
-    """Hard and soft forward time per frame, per effect combination and quality level."""
+    """Hard and soft forward time per frame, per effect combination and quality level.
+
+    Every case is compiled and warmed up first; then ``repeats`` rounds run each case once, so a
+    burst of load from other processes falls on every case alike rather than on a few."""
     w, h = cfg["time_resolution"]
-    jobs = [(k, q) for k in sorted(samples) for q in cfg["qualities"]]
-    out = []
-    for key, q in _bar(jobs, progress, desc=f"frame time {w}x{h}"):
+    cases = []
+    for key in sorted(samples):
         effects, target, gb = samples[key]
         args = frame_buffers(effects, target, gb, w, h)
-        row: dict[str, Any] = {"effect": key, "quality": q}
-        for mode, temp in (("hard", None), ("soft", cfg["temperature"])):
-            first, runs = time_call(frame_fn(effects, q, temp), args, cfg["repeats"])
-            row[f"{mode}_ms"] = median_ms(runs)
-            row[f"{mode}_runs_ms"] = [1000.0 * r for r in runs]
-            row[f"{mode}_first_call_s"] = first
-        out.append(row)
-    return out
+        for q in cfg["qualities"]:
+            for mode, temp in (("hard", None), ("soft", cfg["temperature"])):
+                cases.append({"effect": key, "quality": q, "mode": mode, "args": args,
+                              "fn": frame_fn(effects, q, temp), "runs": []})
+    for c in _bar(cases, progress, desc=f"frame time {w}x{h}: compile"):
+        c["first"] = call_seconds(c["fn"], c["args"])
+    for _ in _bar(range(cfg["repeats"]), progress, desc=f"frame time {w}x{h}: rounds"):
+        for c in cases:
+            c["runs"].append(call_seconds(c["fn"], c["args"]))
+    rows: dict[tuple[str, int], dict[str, Any]] = {}
+    for c in cases:
+        row = rows.setdefault((c["effect"], c["quality"]),
+                              {"effect": c["effect"], "quality": c["quality"]})
+        m = c["mode"]
+        row[f"{m}_ms"] = median_ms(c["runs"])
+        row[f"{m}_min_ms"] = 1000.0 * min(c["runs"])
+        row[f"{m}_runs_ms"] = [1000.0 * r for r in c["runs"]]
+        row[f"{m}_first_call_s"] = c["first"]
+    return list(rows.values())
 
 
 # ------------------------------------------------------------------------------------- fits
@@ -513,7 +521,8 @@ def markdown(data: Mapping[str, Any]) -> str:
         "",
         f"## Frame time per {tw}x{th} frame, per effects and quality level",
         "",
-        f"Median of {timing['repeats']} runs after a first (compiling) call; soft mode at "
+        f"Median of {timing['repeats']} runs after a first (compiling) call, in rounds that run "
+        "every case once (so load from other processes falls on all alike); soft mode at "
         f"temperature {timing['temperature']:g}; the sample's default parameters and kernel "
         "scale; buffers are the study's renders upsampled (nearest).",
         "",
@@ -727,7 +736,7 @@ def _parser() -> argparse.ArgumentParser:
                    "is rendered at 4x the largest with another seed")
     p.add_argument("--time-resolution", metavar="WxH",
                    help="frame size of the forward timing (default 1920x1080)")
-    p.add_argument("--repeats", type=int, help="timed runs per configuration (default 5)")
+    p.add_argument("--repeats", type=int, help="timed rounds over every configuration (default 7)")
     p.add_argument("--temperature", type=float, help="soft-mode temperature timed (default 0.1)")
     p.add_argument("--seed", type=int, default=0, help="ground-truth random stream (default 0)")
     p.add_argument("--cache", default="out/cache",

@@ -42,21 +42,20 @@ OUT = "out/notebooks/01_quickstart"  # figures are written here too
 import time
 from pathlib import Path
 
-# `fit` first: it points Dr.Jit at a usable libLLVM before anything imports Mitsuba.
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from IPython.display import Image, display
+
+import hdao_diff
+import hdao_diff.jax as hdj
+import hdao_diff.torch as hdt
 from fit import groundtruth
 from fit.app import projected_radius_px, scene_effects
 from fit.objective import target_from_gbuffer
 from fit.scenes import get_scene
 from fit.solve import kernel_scale_candidates
-
-import jax.numpy as jnp
-import matplotlib.pyplot as plt
-import numpy as np
-import torch
-
-import hdao_diff
-import hdao_diff.jax as hdj
-import hdao_diff.torch as hdt
 
 ROOT = next((p for p in (Path.cwd(), *Path.cwd().parents) if (p / "pyproject.toml").is_file()),
             Path.cwd())
@@ -64,12 +63,20 @@ out_dir = ROOT / OUT
 out_dir.mkdir(parents=True, exist_ok=True)
 t_start = time.perf_counter()
 
+
+def show(fig, name):
+    """Save a figure under OUT and display the PNG (whatever matplotlib's backend is)."""
+    fig.savefig(out_dir / name, dpi=80)
+    plt.close(fig)
+    display(Image(filename=str(out_dir / name)))
+
 # %% [markdown]
 # ## A depth buffer from Mitsuba
 #
 # `fit.groundtruth.render_cached` traces a G-buffer (camera-space Z, ray-traced AO and its
 # variance, a validity mask) and caches it as EXR next to a JSON sidecar. Camera Z is `+inf` on
-# sky pixels; HDAO gives them AO = 1.
+# sky pixels; HDAO gives them AO = 1. Reach Mitsuba through `fit` only: `fit` points Dr.Jit at a
+# usable libLLVM before the first Mitsuba import, so do not `import mitsuba` ahead of it.
 
 # %%
 scene = get_scene(SCENE)
@@ -103,12 +110,21 @@ print(f"quality {QUALITY}: {rec.n_gathers} gathers, {4 * rec.n_gathers} twin pai
 # ## The same pass in PyTorch and in JAX
 #
 # `hdao_diff.torch.hdao` takes batched `(B, 1, H, W)` tensors (like kornia);
-# `hdao_diff.jax.hdao` takes an unbatched `(H, W)` array (batch it with `jax.vmap`). Both default
-# to the sample's GUI parameters (reject 0.070, accept 0.00312, intensity 2.14).
+# `hdao_diff.jax.hdao` takes an unbatched `(H, W)` array (batch it with `jax.vmap`).
+#
+# Their defaults are the sample's GUI values (reject 0.070, accept 0.00312, intensity 2.14), in
+# camera-Z units of the sample's own scene. This scene's Z spans metres, so with those radii
+# almost no pair is a valley. As a scene-scaled starting point the rest of the notebook uses the
+# ray-traced AO radius as reject radius (camera Z is in world units here); notebook 02 fits all
+# three parameters instead.
 
 # %%
-params = {n: hdao_diff.DEFAULTS[n] for n in ("reject_radius", "accept_radius", "intensity")}
+defaults = {n: hdao_diff.DEFAULTS[n] for n in ("reject_radius", "accept_radius", "intensity")}
+params = {**defaults, "reject_radius": float(gb.meta["radius"])}
+print("sample defaults:", defaults)
+print("used here:      ", params)
 z_t = torch.from_numpy(z_np)[None, None]  # (1, 1, H, W)
+ao_default = hdt.hdao(z_t, **defaults, quality=QUALITY, kernel_scale=KS)[0, 0].numpy()
 ao_torch = hdt.hdao(z_t, **params, quality=QUALITY, kernel_scale=KS)[0, 0].numpy()
 ao_jax = np.asarray(hdj.hdao(jnp.asarray(z_np), **params, quality=QUALITY, kernel_scale=KS))
 
@@ -122,11 +138,12 @@ assert hard_diff <= 1e-6 and soft_diff <= 1e-5, "torch and JAX disagree"
 assert np.all(ao_torch[~np.isfinite(z_np)] == 1.0), "sky must get AO = 1"
 
 # %%
-fig, axes = plt.subplots(1, 4, figsize=(13, 3.4))
+fig, axes = plt.subplots(1, 5, figsize=(16, 3.4))
 finite = np.isfinite(z_np)
 panels = [
     (np.where(finite, z_np, np.nan), "camera Z (sky blank)", "viridis", None),
-    (ao_torch, "HDAO, hard (torch)", "gray", (0, 1)),
+    (ao_default, "HDAO, sample defaults (torch)", "gray", (0, 1)),
+    (ao_torch, f"HDAO, reject {params['reject_radius']:g} (torch)", "gray", (0, 1)),
     (np.asarray(soft_jax), "HDAO, soft T=0.1 (JAX)", "gray", (0, 1)),
     (gb.ao, f"ray-traced AO ({SPP} spp)", "gray", (0, 1)),
 ]
@@ -136,10 +153,9 @@ for ax, (img, title, cmap, lim) in zip(axes, panels, strict=True):
     ax.set_title(title, fontsize=9)
     ax.axis("off")
     fig.colorbar(im, ax=ax, fraction=0.046)
-fig.suptitle("HDAO with the sample's default parameters (not yet fitted to this scene)")
+fig.suptitle("HDAO before any fitting, next to the ray-traced AO it should approach")
 fig.tight_layout()
-fig.savefig(out_dir / "ao.png", dpi=80)
-plt.show()
+show(fig, "ao.png")
 
 # %% [markdown]
 # ## The valleys it found
@@ -175,8 +191,7 @@ for q in range(1, QUALITY + 1):
 for ax in axes:
     ax.axis("off")
 fig.tight_layout()
-fig.savefig(out_dir / "valleys.png", dpi=80)
-plt.show()
+show(fig, "valleys.png")
 ring_shares = [float(((sums[q] - sums[q - 1]) / (totals[q] - totals[q - 1]))[finite].mean())
                for q in range(1, QUALITY + 1)]
 print("mean weighted valley share per ring (valid pixels):",
@@ -186,15 +201,15 @@ assert all(-1e-5 <= s <= 1 + 1e-5 for s in ring_shares)
 # %% [markdown]
 # ## The effect of each parameter
 #
-# One row per parameter, the others at their defaults. `reject_radius` cuts off samples far in
+# One row per parameter, the others as above. `reject_radius` cuts off samples far in
 # front (halos around silhouettes), `accept_radius` ignores near-coplanar samples, `intensity`
 # scales the occlusion before the clamp, `quality` adds rings and `kernel_scale` spreads them.
 # The radii are in camera-Z units of the scene.
 
 # %%
 sweeps = {
-    "reject_radius": [0.02, 0.07, 0.25, 1.0],
-    "accept_radius": [0.0, 0.00312, 0.02, 0.05],
+    "reject_radius": [params["reject_radius"] * f for f in (0.14, 0.5, 1.0, 2.0)],
+    "accept_radius": [0.0, 0.00312, 0.03, 0.1],
     "intensity": [0.5, 1.0, 2.14, 5.0],
     "quality": [1, 2, 3, 4],
     "kernel_scale": [KS[0] * f for f in (0.5, 1.0, 1.5, 2.0)],
@@ -221,8 +236,7 @@ for i, (name, values) in enumerate(sweeps.items()):
         axes[i, j].set_title(f"{name} = {label}\nmean AO {mean_ao[name][-1]:.3f}", fontsize=8)
         axes[i, j].axis("off")
 fig.tight_layout()
-fig.savefig(out_dir / "parameters.png", dpi=80)
-plt.show()
+show(fig, "parameters.png")
 
 # %% [markdown]
 # The mean AO over valid pixels moves the way the text above says: more intensity and a larger
@@ -232,5 +246,6 @@ plt.show()
 for name, values in mean_ao.items():
     print(f"{name:>14}: " + "  ".join(f"{m:.3f}" for m in values))
 assert all(np.diff(mean_ao["intensity"]) <= 1e-6), "more intensity must not brighten"
+assert all(np.diff(mean_ao["reject_radius"]) <= 1e-6), "a larger reject radius must not brighten"
 assert all(np.diff(mean_ao["accept_radius"]) >= -1e-6), "a larger accept radius must not darken"
 print(f"notebook ran in {time.perf_counter() - t_start:.1f} s")

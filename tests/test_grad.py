@@ -158,7 +158,7 @@ def test_torch_jax_gradient_parity(hdj, config):
 
     fj, args_j = _jax_fn(hdj, quality, with_n, with_m)
     lossj = lambda *a: jnp.sum(fj(*a) * wgt)  # noqa: E731
-    g_jax = jax.grad(lossj, argnums=tuple(range(len(args_j))))(*args_j)
+    g_jax = jax.jit(jax.grad(lossj, argnums=tuple(range(len(args_j)))))(*args_j)
     assert len(g_jax) == len(g_torch)
     for gt, gj in zip(g_torch, g_jax, strict=True):
         gj = np.asarray(gj).reshape(gt.shape)
@@ -176,6 +176,7 @@ def test_jax_transformations(hdj):
 
     f, args = _jax_fn(hdj, 2, False, True)
     eager = f(*args)
+    f = jax.jit(f)  # the transformations below compile once each
     np.testing.assert_allclose(np.asarray(jax.jit(f)(*args)), np.asarray(eager), atol=1e-13)
 
     # vmap over a batch of three depth buffers (and over a batched parameter)
@@ -209,6 +210,7 @@ def test_jax_transformations(hdj):
 
 @pytest.mark.slow
 @pytest.mark.xdist_group("compile")
+@pytest.mark.filterwarnings("ignore:.*torch.jit.script_method.*:DeprecationWarning")
 def test_torch_compile_matches_eager():
     """torch.compile (inductor, CPU) of the soft op: values and gradients equal eager."""
     z, _, m = inputs()
@@ -272,8 +274,7 @@ def _check_convergence(errs):
 @pytest.mark.parametrize("with_n", [False, True], ids=["plain", "normals"])
 def test_soft_to_hard_torch(with_n):
     def run(z, n, t):
-        kw = dict(QKW) if n is not None else {k: v for k, v in QKW.items()
-                                              if k not in ("normal_scale", "accept_angle")}
+        kw = dict(QKW)
         nt = None if n is None else torch.from_numpy(n)[None]
         return hdt.hdao(torch.from_numpy(z)[None, None], normals=nt, temperature=t,
                         **kw).numpy()[0, 0]

@@ -3,12 +3,16 @@ levels, 32x32): the files it writes, and that the JSON holds what the table and 
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
 import pytest
 
-pytest.importorskip("mitsuba")
+# not importorskip("mitsuba"): importing it directly would load Dr.Jit before fit._mitsuba picks
+# a usable libLLVM (every render goes through fit._mitsuba.mitsuba())
+if importlib.util.find_spec("mitsuba") is None:
+    pytest.skip("mitsuba is not installed", allow_module_level=True)
 pytest.importorskip("optimistix")
 pytest.importorskip("matplotlib")
 

@@ -17,7 +17,7 @@ def linearize_depth(depth: Float[ArrayLike, "..."], near: float, far: float, kin
     """Camera-space Z from a depth buffer (see `hdao_diff.torch.linearize_depth`)."""
     d = _ops.float_input("depth", depth)
     has_nan = jnp.isnan(d).any()
-    if not _ops.is_traced(has_nan):
+    if not (_ops.is_traced(has_nan) or _ops.is_traced(d)):
         _depth.check_depth_values(kind, has_nan, d.min(), d.max(), near, far)
     else:  # under jit: the same checks as run-time errors (eqx.error_if)
         _depth.check_depth_values(kind, False, 1.0, 1.0, near, far)  # kind, near, far only

@@ -153,14 +153,52 @@ def _run(impl, fn, args):
         return fn(*args)
 
 
+def _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp, tpar, wts, rx, ry, p):
+    """t + this soft gather's tangent, for tangents of the planes and tpar = (a, r, ia, ir)."""
+    h, w = zc.shape[-2], zc.shape[-1]
+
+    def tg(x):  # an absent tangent is zero
+        return 0.0 if x is None else x
+
+    ta, tr, tia, tir = (tg(x) for x in tpar)
+    for i, (lx, ly) in enumerate(LANES):
+        oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
+        c = (_win(fp, p, *oa, h, w) * _win(fp, p, *ob, h, w)) * wts[i]
+        paths = [(zc, zp, tzc, tzp)]
+        if znp is not None:
+            paths.append((znc, znp, tznc, tznp))
+        for cen, img, tc, ti in paths:
+            dA, dB = cen - _win(img, p, *oa, h, w), cen - _win(img, p, *ob, h, w)
+            gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir)
+            tA = tg(tc) - (0.0 if ti is None else _win(ti, p, *oa, h, w))
+            tB = tg(tc) - (0.0 if ti is None else _win(ti, p, *ob, h, w))
+            t = t + gA * tA + gB * tB + g_a * (-ia * ta) + g_r * (ir * tr) + g_ia * tia + g_ir * tir
+    return t
+
+
 class _Gathers(torch.autograd.Function):
-    """occ = sum of the soft gathers; saves only its inputs, recomputes in backward."""
+    """occ = sum of the soft gathers; saves only its inputs, recomputes in backward and jvp."""
 
     @staticmethod
-    def forward(ctx, rec, zc, zp, fp, znc, znp, a, r, ia, ir):
-        ctx.rec = rec
-        ctx.save_for_backward(zc, zp, fp, znc, znp, a, r, ia, ir)
+    def forward(rec, zc, zp, fp, znc, znp, a, r, ia, ir):
         return _forward(rec, zc, zp, fp, znc, znp, a, r, ia, ir)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        ctx.rec = inputs[0]
+        ctx.save_for_backward(*inputs[1:])
+        ctx.save_for_forward(*inputs[1:])
+
+    @staticmethod
+    def jvp(ctx, _rec, tzc, tzp, _tfp, tznc, tznp, ta, tr, tia, tir):
+        rec = ctx.rec
+        zc, zp, fp, znc, znp, a, r, ia, ir = ctx.saved_tensors
+        wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
+        t = torch.zeros_like(zc)
+        for g, (rx, ry) in enumerate(rec.gathers):
+            t = _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp,
+                            (ta, tr, tia, tir), wts[g], rx, ry, rec.pad)
+        return t
 
     @staticmethod
     def backward(ctx, G):
@@ -206,8 +244,8 @@ def gather_loop(ops, pl: _kernel.Planes, rec: Recipe, accept, reject, soft):
     """The kernel's `gather_loop` hook: the summed gather terms, fast and memory-lean."""
     ia, ir = soft if soft is not None else (None, None)
     args = (pl.zc, pl.z_pad, pl.fin_pad, pl.zn_c, pl.zn_pad, accept, reject, ia, ir)
-    tensors = [x for x in args if isinstance(x, torch.Tensor)]
-    if soft is None or not (torch.is_grad_enabled() and any(x.requires_grad for x in tensors)):
-        with torch.no_grad():  # hard tests have zero derivative: no graph either way
+    if soft is None:  # the hard test has zero derivatives: no graph, no tangents
+        args = tuple(x.detach() if isinstance(x, torch.Tensor) else x for x in args)
+        with torch.no_grad():
             return _forward(rec, *args)
     return _Gathers.apply(rec, *args)

@@ -1,0 +1,236 @@
+"""The fast paths equal the shared kernel under plain autodiff: values, reverse and forward mode.
+
+torch: `hdao_diff.torch.hdao` (the recomputing autograd.Function of `_fused`, eager here and
+compiled in one test) against `_kernel.hdao_kernel` with the plain gather loop and autograd.
+JAX: the checkpointed `lax.scan` of `hdao_diff.jax.hdao` against the same kernel unrolled.
+float64, small images with sky, every optional input, hard and soft.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+try:
+    from tests.helpers import scenes
+except ImportError:  # tests/ is not a package: pytest put tests/ itself on sys.path
+    from helpers import scenes
+
+from hdao_diff._pattern import recipe
+
+ATOL = 1e-6
+PARAMS = (0.07, 0.00312, 2.14, 0.3, 0.9)  # reject, accept, intensity, normal_scale, angle
+
+
+def _scene(h=13, w=17, seed=4):
+    z = scenes.add_sky(scenes.random_field(h, w, seed=seed), "blobs")
+    n = scenes.flat_and_rough_normals(h, w, seed=seed)
+    return z, n, scenes.random_mask(h, w, seed=seed)
+
+
+# (name, quality, kernel_scale, normals?, mask?, temperature)
+CASES = [
+    ("soft", 3, (1.0, 1.0), False, False, 0.2),
+    ("soft_normals_mask", 2, (1.5, 0.7), True, True, 0.1),
+    ("soft_normals_q4", 4, (0.6, 0.5), True, False, 0.5),
+    ("hard_normals_mask", 3, (1.0, 1.0), True, True, None),
+]
+IDS = [c[0] for c in CASES]
+
+
+def _close(a, b, what):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape, what
+    assert np.all(np.isfinite(a)), what
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=ATOL, err_msg=what)
+
+
+# --------------------------------------------------------------------------------------------
+# torch
+
+
+@pytest.fixture(scope="module")
+def torch():
+    return pytest.importorskip("torch")
+
+
+def _torch_inputs(torch, normals, mask):
+    z, n, m = _scene()
+    zt = torch.tensor(z)[None, None]
+    nt = torch.tensor(n)[None] if normals else None
+    mt = torch.tensor(m)[None, None] if mask else None
+    ps = [torch.tensor(v, dtype=torch.float64) for v in PARAMS[: 5 if normals else 3]]
+    return zt, nt, mt, ps
+
+
+def _torch_fast(torch, q, ks, t, zt, nt, mt, ps):
+    import hdao_diff.torch as hdt
+
+    kw = {} if nt is None else {"normal_scale": ps[3], "accept_angle": ps[4]}
+    return hdt.hdao(zt, *ps[:3], quality=q, kernel_scale=ks, normals=nt, mask=mt,
+                    temperature=t, **kw)
+
+
+def _torch_plain(torch, q, ks, t, zt, nt, mt, ps):
+    from hdao_diff import _kernel
+    from hdao_diff.torch import _ops
+
+    ao = _kernel.hdao_kernel(
+        _ops, zt[:, 0], recipe(q, ks), *ps[:3], normals=nt,
+        normal_scale=ps[3] if nt is not None else None,
+        accept_angle=ps[4] if nt is not None else None,
+        mask=None if mt is None else mt[:, 0], temperature=t,
+    )
+    return ao[:, None]
+
+
+@pytest.mark.parametrize("name,q,ks,normals,mask,t", CASES, ids=IDS)
+def test_torch_values_and_reverse_mode(torch, monkeypatch, name, q, ks, normals, mask, t):
+    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
+    results = []
+    for f in (_torch_fast, _torch_plain):
+        zt, nt, mt, ps = _torch_inputs(torch, normals, mask)
+        leaves = [zt, *([nt] if nt is not None else []), *ps]
+        for x in leaves:
+            x.requires_grad_(True)
+        ao = f(torch, q, ks, t, zt, nt, mt, ps)
+        weight = torch.linspace(0.5, 1.5, ao.numel(), dtype=ao.dtype).reshape(ao.shape)
+        grads = torch.autograd.grad((ao * weight).sum(), leaves, allow_unused=True,
+                                    materialize_grads=True)
+        results.append((ao.detach(), [g.detach() for g in grads]))
+    (a_fast, g_fast), (a_plain, g_plain) = results
+    assert (a_plain < 1).sum() >= 10
+    _close(a_fast, a_plain, f"{name}: values")
+    for i, (gf, gp) in enumerate(zip(g_fast, g_plain, strict=True)):
+        _close(gf, gp, f"{name}: gradient of input {i}")
+    if t is not None:
+        assert g_plain[0].abs().max() > 0  # the comparison is not vacuous
+
+
+@pytest.mark.parametrize("name,q,ks,normals,mask,t", CASES[:2], ids=IDS[:2])
+def test_torch_forward_mode(torch, monkeypatch, name, q, ks, normals, mask, t):
+    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
+    zt, nt, mt, ps = _torch_inputs(torch, normals, mask)
+    primals = [zt, *([nt] if nt is not None else []), *ps]
+    gen = torch.Generator().manual_seed(1)
+    tangents = [torch.randn(x.shape, generator=gen, dtype=x.dtype) for x in primals]
+    tangents[0] = torch.where(torch.isfinite(zt), tangents[0], 0.0)  # no tangent on sky
+
+    def call(f):
+        def g(*xs):
+            zz, rest = xs[0], list(xs[1:])
+            nn = rest.pop(0) if nt is not None else None
+            return f(torch, q, ks, t, zz, nn, mt, rest)
+
+        return torch.func.jvp(g, tuple(primals), tuple(tangents))
+
+    (v_fast, t_fast), (v_plain, t_plain) = call(_torch_fast), call(_torch_plain)
+    _close(v_fast, v_plain, f"{name}: values")
+    assert t_plain.abs().max() > 0
+    _close(t_fast / t_plain.abs().max(), t_plain / t_plain.abs().max(), f"{name}: tangents")
+
+
+def test_torch_gradcheck_and_gradgradcheck(torch, monkeypatch):
+    """The hand-written backward (gradcheck) and the create_graph fallback (gradgradcheck)."""
+    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
+    import hdao_diff.torch as hdt
+
+    z = torch.tensor(scenes.random_field(6, 7, seed=2))[None, None].requires_grad_(True)
+    reject = torch.tensor(0.07, dtype=torch.float64, requires_grad=True)
+    accept = torch.tensor(0.01, dtype=torch.float64, requires_grad=True)
+
+    def f(z, reject, accept):
+        return hdt.hdao(z, reject, accept, quality=2, kernel_scale=(1.0, 1.0), temperature=0.5)
+
+    assert torch.autograd.gradcheck(f, (z, reject, accept))
+    assert torch.autograd.gradgradcheck(f, (z, reject, accept))
+
+
+def test_torch_compiled_path_matches(torch, monkeypatch):
+    """The torch.compile'd per-gather functions give the eager functions' values and grads."""
+    from hdao_diff.torch import _fused
+
+    results = []
+    for mode in ("1", "0"):
+        monkeypatch.setenv("HDAO_TORCH_COMPILE", mode)
+        zt, nt, mt, ps = _torch_inputs(torch, True, False)
+        for x in (zt, nt, *ps):
+            x.requires_grad_(True)
+        ao = _torch_fast(torch, 2, (1.0, 1.0), 0.2, zt, nt, mt, ps)
+        grads = torch.autograd.grad(ao.sum(), [zt, nt, *ps])
+        results.append((ao.detach(), grads))
+        if mode == "1":
+            assert not _fused._compiled.get("broken"), "torch.compile failed; eager was used"
+    (a1, g1), (a0, g0) = results
+    _close(a1, a0, "compiled values")
+    for i, (x, y) in enumerate(zip(g1, g0, strict=True)):
+        _close(x, y, f"compiled gradient {i}")
+
+
+# --------------------------------------------------------------------------------------------
+# JAX
+
+
+@pytest.fixture(scope="module")
+def jax():
+    jax = pytest.importorskip("jax")
+    previous = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield jax
+    jax.config.update("jax_enable_x64", previous)
+
+
+def _jax_fns(jax, q, ks, normals, mask, t):
+    import jax.numpy as jnp
+
+    import hdao_diff.jax as hdj
+    from hdao_diff import _kernel
+    from hdao_diff.jax import _ops
+
+    z, n, m = _scene()
+    z, n, m = jnp.asarray(z), jnp.asarray(n) if normals else None, jnp.asarray(m)
+    m = m if mask else None
+    k = 5 if normals else 3
+
+    def fast(z, p):
+        kw = {} if n is None else {"normals": n, "normal_scale": p[3], "accept_angle": p[4]}
+        return hdj.hdao(z, p[0], p[1], p[2], quality=q, kernel_scale=ks, mask=m,
+                        temperature=t, **kw)
+
+    def plain(z, p):
+        return _kernel.hdao_kernel(
+            _ops, z, recipe(q, ks), p[0], p[1], p[2], normals=n,
+            normal_scale=p[3] if n is not None else None,
+            accept_angle=p[4] if n is not None else None, mask=m, temperature=t,
+        )
+
+    return fast, plain, z, jnp.asarray(PARAMS[:k])
+
+
+@pytest.mark.parametrize("name,q,ks,normals,mask,t", CASES, ids=IDS)
+def test_jax_values_reverse_and_forward_mode(jax, name, q, ks, normals, mask, t):
+    import jax.numpy as jnp
+
+    fast, plain, z, p = _jax_fns(jax, q, ks, normals, mask, t)
+    zf = jnp.where(jnp.isfinite(z), z, 0.0)
+    zsky = jnp.isfinite(z)
+
+    def lift(f):  # differentiate w.r.t. finite depths only (sky stays +inf)
+        return lambda zz, pp: f(jnp.where(zsky, zz, jnp.inf), pp)
+
+    weight = jnp.linspace(0.5, 1.5, z.size).reshape(z.shape)
+    out = {}
+    for key, f in (("fast", lift(fast)), ("plain", lift(plain))):
+        f = jax.jit(f)
+        val = f(zf, p)
+        g = jax.grad(lambda zz, pp, f=f: (f(zz, pp) * weight).sum(), argnums=(0, 1))(zf, p)
+        jac = jax.jacfwd(f, argnums=1)(zf, p)
+        tz = jnp.where(zsky, jnp.sin(jnp.arange(z.size).reshape(z.shape)), 0.0)
+        _, tan = jax.jvp(lambda zz, f=f: f(zz, p), (zf,), (tz,))
+        out[key] = (val, *g, jac, tan)
+    names = ("values", "grad z", "grad params", "jacfwd params", "jvp z")
+    for what, a, b in zip(names, out["fast"], out["plain"], strict=True):
+        scale = max(1.0, float(jnp.abs(b).max()))
+        _close(np.asarray(a) / scale, np.asarray(b) / scale, f"{name}: {what}")
+    if t is not None:
+        assert float(jnp.abs(out["plain"][1]).max()) > 0
