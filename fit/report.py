@@ -67,13 +67,15 @@ def save_report_png(
     title: str = "",
 ) -> None:
     """Ground truth, HDAO default, HDAO fitted and both error maps: one row per view."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A bare Figure on the Agg canvas: no pyplot, so the caller's backend (a notebook's inline
+    # one, say) is left alone.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     n = len(targets)
-    fig, axes = plt.subplots(n, 5, figsize=(15, 3.2 * n), squeeze=False)
+    fig = Figure(figsize=(15, 3.2 * n))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(n, 5, squeeze=False)
     for i, t in enumerate(targets):
         counted, ao = np.asarray(t.counted), np.asarray(t.ao)
         err_d = np.where(counted, np.abs(default[i] - ao), np.nan)
@@ -96,7 +98,6 @@ def save_report_png(
         fig.suptitle(title)
     fig.tight_layout()
     atomic_savefig(fig, path)
-    plt.close(fig)
 
 
 def atomic_savefig(fig: Any, path: str | os.PathLike[str], dpi: int = 100) -> None:

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from tqdm.auto import tqdm
+from tqdm import tqdm  # plain: tqdm.auto warns in kernels without ipywidgets
 
 from hdao_diff import DEFAULTS, ParameterError, to_unconstrained
 
@@ -228,6 +228,9 @@ def fit_many(
         return lg["stages"][-1].hard_mse if lg["ys"] and lg["last"] != "non_finite" else math.inf
 
     choice = [min(range(len(runs)), key=lambda j: screened(runs[j][1][i])) for i in range(n_prob)]
+    for _, log in runs:  # before the chosen scale's log grows with the remaining stages
+        for lg in log:
+            lg["screened"] = screened(lg)
     for j, (sv, log) in enumerate(runs):
         idx = [i for i in range(n_prob) if choice[i] == j and screened(log[i]) < math.inf]
         if idx and len(temperatures) > screen:
@@ -272,7 +275,8 @@ def fit_many(
             stages=lg["stages"],
             searched=[
                 {"kernel_scale": list(r[0].kernel_scale), "mse_default": r[1][i]["mse0"],
-                 "mse_screened": screened(r[1][i]) if screened(r[1][i]) < math.inf else None,
+                 "mse_screened": r[1][i]["screened"] if r[1][i]["screened"] < math.inf
+                 else None,
                  "steps": r[1][i]["steps"]}
                 for r in runs
             ],

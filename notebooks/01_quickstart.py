@@ -240,7 +240,9 @@ show(fig, "parameters.png")
 
 # %% [markdown]
 # The mean AO over valid pixels moves the way the text above says: more intensity and a larger
-# reject radius darken, a larger accept radius lightens.
+# reject radius darken, a larger accept radius lightens. With `accept_radius = 0` the flat floor
+# speckles: its tessellation and depth rounding put samples a hair in front of the centre, which
+# is what the accept radius exists to ignore. The first reject radius is the sample's 0.07.
 
 # %%
 for name, values in mean_ao.items():

@@ -10,8 +10,8 @@ import pytest
 pytest.importorskip("optimistix")
 
 from fit.app import load_targets  # noqa: E402
-from fit.solve import fit  # noqa: E402
 from fit.scenes import BUILTIN  # noqa: E402
+from fit.solve import fit  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("mitsuba")
 

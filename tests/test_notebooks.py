@@ -24,9 +24,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mitsuba")]
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 KERNEL = "hdao-diff-test"
 CELL_TIMEOUT_S = 600
-#: `fit.solve` imports `tqdm.auto`, which warns once in a kernel without ipywidgets (its bars are
-#: all disabled in the notebooks); any other warning on a cell's stderr fails the test.
-KNOWN_STDERR = re.compile(r"^.*TqdmWarning: IProgress not found.*\n.*notebook_tqdm\n?", re.M)
 
 
 @pytest.fixture(scope="module")
@@ -93,8 +90,7 @@ def check_ran(nb, min_figures: int) -> None:
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert code and all(c.execution_count is not None for c in code), "a cell did not run"
     assert not outputs(nb, "error")
-    stderr = KNOWN_STDERR.sub("", "".join(o.text for o in outputs(nb, "stream")
-                                          if o.name == "stderr"))
+    stderr = "".join(o.text for o in outputs(nb, "stream") if o.name == "stderr")
     assert "Warning" not in stderr and "Traceback" not in stderr, stderr
     figures = [o for o in outputs(nb, "display_data") if "image/png" in o.get("data", {})]
     assert len(figures) >= min_figures, f"{len(figures)} figures, expected >= {min_figures}"
