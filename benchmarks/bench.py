@@ -184,7 +184,7 @@ def worker_jax(cfg):
             compiled = jax.jit(fn).lower(*args).compile()
             compile_s = time.perf_counter() - t0
             temp = compiled.memory_analysis().temp_size_in_bytes
-            ms = 1e3 * _median_time(lambda c=compiled: jax.block_until_ready(c(*args)))
+            ms = 1e3 * _median_time(lambda c=compiled, a=args: jax.block_until_ready(c(*a)))
             case = (impl, mode, pas, w, h, q)
             print(json.dumps({"case": case, "ms": ms, "extra_bytes": temp,
                               "first_ms": 1e3 * compile_s}), flush=True)

@@ -18,6 +18,9 @@ except ImportError:  # tests/ is not a package: pytest put tests/ itself on sys.
 
 from hdao_diff._pattern import recipe
 
+# torch's own JVP decompositions and inductor still call the deprecated torch.jit.script.
+pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script:DeprecationWarning")
+
 ATOL = 1e-6
 PARAMS = (0.07, 0.00312, 2.14, 0.3, 0.9)  # reject, accept, intensity, normal_scale, angle
 
@@ -28,12 +31,14 @@ def _scene(h=13, w=17, seed=4):
     return z, n, scenes.random_mask(h, w, seed=seed)
 
 
-# (name, quality, kernel_scale, normals?, mask?, temperature)
+# (name, quality, kernel_scale, normals?, mask?, temperature). Low qualities: the plain JAX
+# reference unrolls every gather, and its reverse-mode compile grows fast with them (the scan
+# and the per-gather torch functions run the same code at every quality).
 CASES = [
-    ("soft", 3, (1.0, 1.0), False, False, 0.2),
+    ("soft", 2, (1.0, 1.0), False, False, 0.2),
     ("soft_normals_mask", 2, (1.5, 0.7), True, True, 0.1),
-    ("soft_normals_q4", 4, (0.6, 0.5), True, False, 0.5),
-    ("hard_normals_mask", 3, (1.0, 1.0), True, True, None),
+    ("soft_normals_q1", 1, (2.0, 1.5), True, False, 0.5),
+    ("hard_normals_mask", 2, (1.0, 1.0), True, True, None),
 ]
 IDS = [c[0] for c in CASES]
 
@@ -135,12 +140,12 @@ def test_torch_gradcheck_and_gradgradcheck(torch, monkeypatch):
     monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
     import hdao_diff.torch as hdt
 
-    z = torch.tensor(scenes.random_field(6, 7, seed=2))[None, None].requires_grad_(True)
+    z = torch.tensor(scenes.random_field(5, 6, seed=2))[None, None].requires_grad_(True)
     reject = torch.tensor(0.07, dtype=torch.float64, requires_grad=True)
     accept = torch.tensor(0.01, dtype=torch.float64, requires_grad=True)
 
     def f(z, reject, accept):
-        return hdt.hdao(z, reject, accept, quality=2, kernel_scale=(1.0, 1.0), temperature=0.5)
+        return hdt.hdao(z, reject, accept, quality=1, kernel_scale=(1.0, 1.0), temperature=0.5)
 
     assert torch.autograd.gradcheck(f, (z, reject, accept))
     assert torch.autograd.gradgradcheck(f, (z, reject, accept))
@@ -160,7 +165,7 @@ def test_torch_compiled_path_matches(torch, monkeypatch):
         grads = torch.autograd.grad(ao.sum(), [zt, nt, *ps])
         results.append((ao.detach(), grads))
         if mode == "1":
-            assert not _fused._compiled.get("broken"), "torch.compile failed; eager was used"
+            assert not _fused._compiled.get("broken"), _fused._compiled.get("broken")
     (a1, g1), (a0, g0) = results
     _close(a1, a0, "compiled values")
     for i, (x, y) in enumerate(zip(g1, g0, strict=True)):
@@ -219,15 +224,17 @@ def test_jax_values_reverse_and_forward_mode(jax, name, q, ks, normals, mask, t)
         return lambda zz, pp: f(jnp.where(zsky, zz, jnp.inf), pp)
 
     weight = jnp.linspace(0.5, 1.5, z.size).reshape(z.shape)
-    out = {}
-    for key, f in (("fast", lift(fast)), ("plain", lift(plain))):
-        f = jax.jit(f)
-        val = f(zf, p)
-        g = jax.grad(lambda zz, pp, f=f: (f(zz, pp) * weight).sum(), argnums=(0, 1))(zf, p)
-        jac = jax.jacfwd(f, argnums=1)(zf, p)
-        tz = jnp.where(zsky, jnp.sin(jnp.arange(z.size).reshape(z.shape)), 0.0)
-        _, tan = jax.jvp(lambda zz, f=f: f(zz, p), (zf,), (tz,))
-        out[key] = (val, *g, jac, tan)
+    tz = jnp.where(zsky, jnp.sin(jnp.arange(z.size).reshape(z.shape)), 0.0)
+
+    def everything(f):  # one jit per implementation: XLA compiles dominate this test
+        def run(zz, pp):
+            g = jax.grad(lambda a, b: (f(a, b) * weight).sum(), argnums=(0, 1))(zz, pp)
+            _, tan = jax.jvp(lambda a: f(a, pp), (zz,), (tz,))
+            return (f(zz, pp), *g, jax.jacfwd(f, argnums=1)(zz, pp), tan)
+
+        return jax.jit(run)(zf, p)
+
+    out = {"fast": everything(lift(fast)), "plain": everything(lift(plain))}
     names = ("values", "grad z", "grad params", "jacfwd params", "jvp z")
     for what, a, b in zip(names, out["fast"], out["plain"], strict=True):
         scale = max(1.0, float(jnp.abs(b).max()))

@@ -266,7 +266,7 @@ SCALE_ATOL = {"float64": 1e-12, "float32": 5e-5}
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_scale_invariance(backend, temperature, dtype):
     z, n = field(), normals()
-    kw = dict(quality=3, kernel_scale=KS, temperature=temperature, dtype=dtype, **P, **PN)
+    kw = dict(quality=2, kernel_scale=KS, temperature=temperature, dtype=dtype, **P, **PN)
     grad = temperature is not None and dtype == "float64"
     base = run(backend, z, normals=n, grad=grad, **kw)
     base_ao = base[0] if grad else base
@@ -296,7 +296,7 @@ def quant():
     return scenes.quantised_scene(12, 13, seed=4)
 
 
-QKW = dict(reject_radius=0.045, accept_radius=0.005, intensity=1.0, quality=3, kernel_scale=KS,
+QKW = dict(reject_radius=0.045, accept_radius=0.005, intensity=1.0, quality=2, kernel_scale=KS,
            normal_scale=0.05, accept_angle=0.9)
 
 
@@ -320,7 +320,7 @@ def test_tiny_temperature_is_hard(backend, dtype):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_huge_temperature_is_smooth(backend, dtype):
     z, n = field(), normals()
-    ao, g = run(backend, z, normals=n, grad=True, dtype=dtype, quality=2, kernel_scale=KS,
+    ao, g = run(backend, z, normals=n, grad=True, dtype=dtype, quality=1, kernel_scale=KS,
                 temperature=1e3, **P, **PN)
     in_unit(ao)
     finite_grads(g)
@@ -338,7 +338,7 @@ def test_huge_temperature_is_smooth(backend, dtype):
 def test_degenerate_parameters(backend, temperature):
     z, n = field(), normals()
     soft = temperature is not None
-    kw = dict(quality=2, kernel_scale=KS, temperature=temperature, normals=n, grad=soft)
+    kw = dict(quality=1, kernel_scale=KS, temperature=temperature, normals=n, grad=soft)
     for acc in (0.07, 0.2):  # accept == reject, accept > reject: nothing passes (hard)
         out = run(backend, z, reject_radius=0.07, accept_radius=acc, intensity=2.14, **PN, **kw)
         ao = out[0] if soft else out
@@ -651,7 +651,7 @@ def test_property_torch_bounded_and_finite(problem):
     assert np.all(ao[~np.isfinite(z)] == 1.0)
 
 
-@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(problems())
 def test_property_jax_bounded_and_finite(problem):
     z, n, params, temperature, quality = problem

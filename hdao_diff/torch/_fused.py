@@ -133,7 +133,11 @@ def _impl(name: str, fn, zc: torch.Tensor):
 
 
 def _forward(rec: Recipe, zc, zp, fp, znc, znp, a, r, ia, ir):
-    """The summed gathers, no autograd graph."""
+    """The summed gathers, no autograd graph. Inputs are detached: dynamo would read `.grad` of
+    non-leaf inputs (a UserWarning) and the derivatives are this module's business anyway."""
+    zc, zp, fp, znc, znp, a, r, ia, ir = (
+        None if x is None else x.detach() for x in (zc, zp, fp, znc, znp, a, r, ia, ir)
+    )
     occ = torch.zeros_like(zc)
     wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
     impl = _impl("fwd", _fwd_gather, zc)
@@ -148,8 +152,8 @@ def _run(impl, fn, args):
         return fn(*args)
     try:
         return impl(*args)
-    except Exception:  # e.g. no working C++ toolchain: the eager function gives the same values
-        _compiled["broken"] = True
+    except Exception as exc:  # e.g. no C++ toolchain: the eager function gives the same values
+        _compiled["broken"] = exc
         return fn(*args)
 
 
@@ -207,6 +211,9 @@ class _Gathers(torch.autograd.Function):
         if torch.is_grad_enabled():  # create_graph: differentiate the plain loop instead
             return (None, *_plain_backward(rec, G, zc, zp, fp, znc, znp, a, r, ia, ir))
         G = G.contiguous()
+        zc, zp, fp, znc, znp, a, r, ia, ir = (
+            None if x is None else x.detach() for x in (zc, zp, fp, znc, znp, a, r, ia, ir)
+        )
         nrm = znp is not None
         st = [torch.zeros_like(zc), torch.zeros_like(znc) if nrm else None,
               torch.zeros((4, *zc.shape), dtype=zc.dtype, device=zc.device),
