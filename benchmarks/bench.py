@@ -58,10 +58,11 @@ def scene(w: int, h: int):
 
 
 def _cases(cfg):
-    """(impl, mode, pass, w, h, q): the fast path everywhere, the plain one at the ref size."""
+    """(impl, mode, pass, w, h, q): the fast path everywhere; the plain one at the reference
+    size and quality 4 only (its unrolled JAX backward alone takes minutes to compile)."""
     out = []
     for w, h, q in cfg["sizes"]:
-        impls = ("fast", "plain") if (w, h) == cfg["ref"] else ("fast",)
+        impls = ("fast", "plain") if (w, h) == cfg["ref"] and q == 4 else ("fast",)
         for impl in impls:
             for mode in ("hard", "soft"):
                 for pas in ("forward", "forward+backward") if mode == "soft" else ("forward",):

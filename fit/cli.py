@@ -291,11 +291,21 @@ def fit_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _persistent_jax_cache(path: str) -> None:
+    """Keep XLA's compiled solves between runs: most of a small fit is compilation, so a
+    repeated `hdao-fit` (or `make demo`) is quick once it has run."""
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", os.path.abspath(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def fit_main(argv: Sequence[str] | None = None) -> int:
     """`hdao-fit`. Bad input or a failed fit: one line on stderr, a non-zero exit code, and no
     output file half-written (every output is written atomically, after the fit)."""
     parser = fit_parser()
     args = parser.parse_args(argv)
+    _persistent_jax_cache(os.path.join(args.cache, "jax"))
     from hdao_diff import HDAOError
 
     from .app import run_fit, run_fit_buffers

@@ -187,9 +187,14 @@ def fit_many(
     screen: int = 2,
     max_steps: int = 10,
     start: Mapping[str, float] | None = None,
+    coarse: bool = True,
     progress: bool | None = None,
 ) -> list[FitResult]:
     """Fit one parameter set per problem (a problem = the views that share a set).
+
+    Each solve starts from `start` (default: the sample's constants) or, with `coarse`, from
+    the best point of a 21-evaluation hard-mode scan over reject radius and intensity
+    (`coarse_start`) when that beats it.
 
     Temperature continuation with an outer kernel-scale search: every candidate scale runs the
     first `screen` stages; each problem's best scale then runs the remaining stages, each
@@ -207,7 +212,7 @@ def fit_many(
         for p in problems:
             out += fit_many([p], kernel_scales, quality=quality, solver=solver,
                             temperatures=temperatures, screen=screen, max_steps=max_steps,
-                            start=start, progress=progress)
+                            start=start, coarse=coarse, progress=progress)
         return out
     names = param_names(problems[0])
     k, n_prob = len(names), len(problems)
@@ -219,9 +224,19 @@ def fit_many(
     runs = []  # per scale: solver and per-problem logs
     for ks in kernel_scales:
         sv = _Solve(names, ks, quality, solver, max_steps, batched)
-        log = [dict(mse0=sv.hard(p, y0[i]), stages=[], steps=0, last="successful", ys=[])
-               for i, p in enumerate(problems)]
-        _continue(problems, y0, temperatures[:screen], sv, progress, log)
+        log = [dict(mse0=sv.hard(p, y0[i]), stages=[], steps=0, last="successful", ys=[],
+                    extra_evals=0, starts=[]) for i, p in enumerate(problems)]
+        y_start = y0.copy()
+        if coarse:
+            base = start_params(names, start)
+            for i, p in enumerate(problems):
+                cp, cmse, n_eval = coarse_start(p, names, ks, quality, base)
+                log[i]["extra_evals"] += n_eval
+                if cmse < log[i]["mse0"]:
+                    u = to_unconstrained(cp)
+                    y_start[i] = [u[n] for n in names]
+                    log[i]["starts"].append((cmse, y_start[i].copy()))
+        _continue(problems, y_start, temperatures[:screen], sv, progress, log)
         runs.append((sv, log))
 
     def screened(lg):
@@ -245,7 +260,7 @@ def fit_many(
     for i, targets in enumerate(problems):
         sv, log = runs[choice[i]]
         lg = log[i]
-        cands = [(lg["mse0"], y0[i])] + [
+        cands = [(lg["mse0"], y0[i]), *lg["starts"]] + [
             (st.hard_mse, y) for st, y in zip(
                 [st for st in lg["stages"] if st.result != "non_finite"], lg["ys"], strict=True)
         ]
@@ -253,6 +268,7 @@ def fit_many(
         params = {n: float(v) for n, v in unpack(jnp.asarray(y_best), names).items()}
         mse_views = hard_mse(targets, params, sv.kernel_scale, quality)
         steps = sum(r[1][i]["steps"] for r in runs)
+        extra = sum(r[1][i]["extra_evals"] for r in runs)
         n_stages = sum(len(r[1][i]["stages"]) for r in runs)
         ok = lg["last"] in ("successful", "nonlinear_max_steps_reached") and all(
             math.isfinite(v) for v in params.values())
@@ -266,8 +282,9 @@ def fit_many(
             mse_views=mse_views,
             steps=steps,
             # a forward counts 1 and a Jacobian over k parameters k + 1: one linearisation
-            # per step, plus one hard evaluation per stage and per candidate's start
-            evaluations=steps * (k + 1) + n_stages + len(runs),
+            # per step, plus one hard evaluation per stage, per candidate's start and per
+            # point of the coarse scans
+            evaluations=steps * (k + 1) + n_stages + len(runs) + extra,
             seconds=seconds / n_prob,
             # running out of steps inside a stage is expected (the next stage continues)
             solver_result=lg["last"],
@@ -302,6 +319,56 @@ def _to_param(name: str, x: np.ndarray) -> np.ndarray:
     return 1.0 - 10.0**x if name == "accept_angle" else 10.0**x
 
 
+def hard_scorer(targets, names, kernel_scale, quality):
+    """(N, k) parameter rows -> N hard-mode MSEs (mean over views), vmapped in fixed chunks so
+    that one compile serves any N."""
+
+    def score(p):
+        errs = []
+        for t in targets:
+            ao = view_ao(t, p, kernel_scale, quality, None)
+            e = jnp.where(t.counted, ao - t.ao, 0.0)
+            errs.append(jnp.sum(e * e) / jnp.sum(t.counted))
+        return jnp.mean(jnp.stack(errs))
+
+    batched = jax.jit(jax.vmap(lambda P: score({n: P[i] for i, n in enumerate(names)})))
+
+    def run(P: np.ndarray, chunk: int = 50) -> np.ndarray:
+        pad = (-len(P)) % chunk
+        Pp = np.concatenate([P, np.repeat(P[-1:], pad, 0)]).astype(np.float32)
+        out = [np.asarray(batched(Pp[i : i + chunk])) for i in range(0, len(Pp), chunk)]
+        return np.concatenate(out)[: len(P)]
+
+    return run
+
+
+#: The coarse hard-mode scan that picks each solve's start: a few log-spaced values of reject
+#: radius and intensity. The soft objective is flat in the reject radius far from the data's
+#: depth steps, so LM from a poor reject can settle in a worse basin. (Accept is left at the
+#: start's value: starting from a tiny accept puts LM where the soft test is flat in log
+#: accept, since its temperature shrinks with it; measured worse on the default scene.)
+START_REJECT = np.logspace(-2.0, 1.0, 7)
+START_ACCEPT = (None,)
+START_INTENSITY = (0.7, 1.4, 2.8)
+
+
+def coarse_start(targets, names, kernel_scale, quality, base: Mapping[str, float]):
+    """The best of a 7 x 3 hard-mode scan over (reject, intensity); accept and the normal
+    parameters at `base`. Returns (params, hard MSE, evaluations)."""
+    rows = []
+    for r in START_REJECT:
+        for a in START_ACCEPT:
+            for i in START_INTENSITY:
+                p = {**base, "reject_radius": float(r), "intensity": float(i)}
+                a = p["accept_radius"] if a is None else a
+                p["accept_radius"] = min(a, 0.5 * p["reject_radius"])
+                rows.append([p[n] for n in names])
+    P = np.asarray(rows)
+    mses = hard_scorer(targets, names, kernel_scale, quality)(P, chunk=len(P))
+    j = int(np.nanargmin(mses))
+    return dict(zip(names, map(float, P[j]), strict=True)), float(mses[j]), len(P)
+
+
 def grid_search(
     targets: Sequence[Target],
     kernel_scale: tuple[float, float],
@@ -321,16 +388,7 @@ def grid_search(
     """
     names = param_names(targets)
     counts = [normal_points if n in ("normal_scale", "accept_angle") else points for n in names]
-
-    def score(p):
-        errs = []
-        for t in targets:
-            ao = view_ao(t, p, kernel_scale, quality, None)
-            e = jnp.where(t.counted, ao - t.ao, 0.0)
-            errs.append(jnp.sum(e * e) / t.counted.sum())
-        return jnp.mean(jnp.stack(errs))
-
-    batched = jax.jit(jax.vmap(lambda P: score({n: P[i] for i, n in enumerate(names)})))
+    batched = hard_scorer(targets, names, kernel_scale, quality)
     lo = np.array([GRID_RANGES[n][0] for n in names])
     hi = np.array([GRID_RANGES[n][1] for n in names])
     t0 = time.perf_counter()
@@ -340,11 +398,7 @@ def grid_search(
         axes = [np.linspace(lo[i], hi[i], counts[i]) for i in range(len(names))]
         X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(names))
         P = np.stack([_to_param(n, X[:, i]) for i, n in enumerate(names)], -1)
-        pad = (-len(P)) % chunk
-        Pp = np.concatenate([P, np.repeat(P[-1:], pad, 0)]).astype(np.float32)
-        mses = np.concatenate(
-            [np.asarray(batched(Pp[i : i + chunk])) for i in range(0, len(Pp), chunk)]
-        )[: len(P)]
+        mses = batched(P, chunk)
         evals += len(P)
         j = int(np.nanargmin(mses))
         if mses[j] < best_mse:

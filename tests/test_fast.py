@@ -36,7 +36,7 @@ def _scene(h=13, w=17, seed=4):
 # and the per-gather torch functions run the same code at every quality).
 CASES = [
     ("soft", 2, (1.0, 1.0), False, False, 0.2),
-    ("soft_normals_mask", 2, (1.5, 0.7), True, True, 0.1),
+    ("soft_normals_mask", 1, (1.5, 0.7), True, True, 0.1),
     ("soft_normals_q1", 1, (2.0, 1.5), True, False, 0.5),
     ("hard_normals_mask", 2, (1.0, 1.0), True, True, None),
 ]
@@ -229,13 +229,14 @@ def test_jax_values_reverse_and_forward_mode(jax, name, q, ks, normals, mask, t)
     def everything(f):  # one jit per implementation: XLA compiles dominate this test
         def run(zz, pp):
             g = jax.grad(lambda a, b: (f(a, b) * weight).sum(), argnums=(0, 1))(zz, pp)
-            _, tan = jax.jvp(lambda a: f(a, pp), (zz,), (tz,))
-            return (f(zz, pp), *g, jax.jacfwd(f, argnums=1)(zz, pp), tan)
+            # forward mode along depth and parameters at once (what jax.linearize gives LM)
+            _, tan = jax.jvp(f, (zz, pp), (tz, jnp.linspace(-1.0, 1.0, pp.size) * pp))
+            return (f(zz, pp), *g, tan)
 
         return jax.jit(run)(zf, p)
 
     out = {"fast": everything(lift(fast)), "plain": everything(lift(plain))}
-    names = ("values", "grad z", "grad params", "jacfwd params", "jvp z")
+    names = ("values", "grad z", "grad params", "jvp z and params")
     for what, a, b in zip(names, out["fast"], out["plain"], strict=True):
         scale = max(1.0, float(jnp.abs(b).max()))
         _close(np.asarray(a) / scale, np.asarray(b) / scale, f"{name}: {what}")

@@ -42,7 +42,7 @@ class TestIdentifiability:
     @pytest.mark.parametrize("n_views", [1, 2])
     def test_recovers_self_made_target(self, two_views, n_views):
         targets = two_views[:n_views]
-        res = fit(targets, [KS], quality=4)
+        res = fit(targets, [KS], quality=4, coarse=False)  # from the defaults
         assert res.ok, res.solver_result
         assert res.mse_default > 1e-3
         assert res.mse_fitted < 1e-4, (res.params, res.mse_fitted)

@@ -36,8 +36,11 @@ def resolve_msaa(z_samples: Float[ArrayLike, "S H W"], mode: str = "min") -> Flo
     if z_samples.shape[0] < 1:
         raise _ops.ShapeError(f"z_samples: expected S >= 1 samples, got shape {z_samples.shape}")
     z = _ops.no_nan("z_samples", _ops.float_input("z_samples", z_samples))
-    if mode == "min":
-        return z.min(axis=0)
-    if mode == "max":
-        return z.max(axis=0)
-    return z[0]
+    if mode == "sample0":
+        return z[0]
+    # pairwise, spelt out: XLA:CPU reduces a major axis ~100x slower (see _kernel._csum)
+    pick = jnp.minimum if mode == "min" else jnp.maximum
+    out = z[0]
+    for k in range(1, z.shape[0]):
+        out = pick(out, z[k])
+    return out

@@ -14,8 +14,10 @@ about a minute per (quality, mode), the per-gather one in seconds. `HDAO_TORCH_C
 `auto` (default: compile for images of at least `COMPILE_MIN_PIXELS`, where it pays), `1`
 (always), `0` (never: the same functions run eagerly, still memory-lean).
 
+Forward mode (torch.func.jvp, forward_ad) has its own hand-written rule, per gather and eager.
 Double backward (create_graph=True, e.g. gradgradcheck) falls back to the plain kernel's loop
-under autograd: differentiable, but without the memory savings.
+under autograd: differentiable, but without the memory savings. Hard mode has zero derivatives
+and builds no graph at all.
 """
 
 from __future__ import annotations
