@@ -211,6 +211,9 @@ def test_jax_transformations(hdj):
 @pytest.mark.slow
 @pytest.mark.xdist_group("compile")
 @pytest.mark.filterwarnings("ignore:.*torch.jit.script_method.*:DeprecationWarning")
+# dynamo itself reads `.grad` of the non-leaf 0-d parameter views while tracing; pytest's
+# warnings-as-errors would turn that benign UserWarning into an InternalTorchDynamoError
+@pytest.mark.filterwarnings("ignore:The .grad attribute of a Tensor that is not a leaf")
 def test_torch_compile_matches_eager():
     """torch.compile (inductor, CPU) of the soft op: values and gradients equal eager."""
     z, _, m = inputs()

@@ -246,7 +246,10 @@ def test_huge_jumps_gradgradcheck():
     def f(zz, r, a, i):
         return hdt.hdao(zz, r, a, 1.0, quality=1, kernel_scale=KS, temperature=0.5) * i
 
-    assert torch.autograd.gradgradcheck(f, (zt, *ps), fast_mode=True)
+    # slow (element-wise) mode: with Z ~ 1e6 a central difference of step 1e-6 keeps only ~4
+    # digits (ulp(1e6) = 1.2e-10), and fast mode's random projection sums those errors over
+    # every entry, so it fails spuriously for some random vectors.
+    assert torch.autograd.gradgradcheck(f, (zt, *ps), fast_mode=False)
     out = f(zt, *ps)
     (g,) = torch.autograd.grad(out.sum(), zt, create_graph=True)
     (gg,) = torch.autograd.grad((g * g).sum(), zt)
