@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("optimistix")
 
-from fit.app import load_targets  # noqa: E402
+from fit.app import scene_problem  # noqa: E402
 from fit.scenes import BUILTIN  # noqa: E402
 from fit.solve import fit  # noqa: E402
 
@@ -19,8 +19,8 @@ pytestmark = pytest.mark.xdist_group("mitsuba")
 @pytest.mark.parametrize("scene", BUILTIN)
 def test_fit_beats_defaults_on_every_builtin_scene(scene, tmp_path_factory):
     cache = tmp_path_factory.getbasetemp() / "gt-cache"
-    targets, radii, _ = load_targets([scene], resolution=(32, 32), spp=64, cache=str(cache),
-                                     progress=False)
+    targets = scene_problem(scene, resolution=(32, 32), spp=64, views=1, cache=str(cache),
+                            progress=False).targets
     t = targets[0]
     assert t.effects.normals == (scene == "detail")
     assert (t.mask is not None) == (scene == "terrain")
@@ -37,6 +37,7 @@ def test_cli_end_to_end_and_errors(tmp_path, capsys):
 
     out = tmp_path / "fit"
     rc = fit_main(["--resolution", "24", "--spp", "32", "--kernel-scale", "1", "--no-progress",
+                   "--views", "1",
                    "--out", str(out), "--cache", str(tmp_path / "cache")])
     assert rc == 0
     text = capsys.readouterr().out
