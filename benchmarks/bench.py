@@ -4,7 +4,8 @@
     python -m benchmarks.bench --quick    # small sizes, a minute or two
 
 Every case runs in a worker process (`--worker ...`) so that torch and JAX never share the CPU:
-- torch times: one process; warm up (which compiles) first, then the median of timed calls;
+- torch times: one process; warm up (which compiles) first, then the median of timed calls,
+  round-robin over the cases of one (size, quality), so ratios inside it see the same load;
 - torch memory: one process per (implementation, size), with MALLOC_MMAP_THRESHOLD_ fixed so
   that glibc hands freed buffers back; before each measured call the high-water mark is reset
   (5 -> /proc/self/clear_refs) and the extra peak is VmHWM - VmRSS across that call. (The
@@ -70,15 +71,27 @@ def _cases(cfg):
     return out
 
 
-def _median_time(fn, budget_s=4.0, reps=5):
-    fn()  # warm-up: compiles (torch.compile / XLA), touches the allocator
-    ts = []
+def _groups(cfg):
+    """The cases by (w, h, q): each group is timed round-robin, so that the ratios inside it
+    (fast vs plain, backward vs forward, hard vs soft) see the same load on a shared machine."""
+    groups: dict[tuple, list] = {}
+    for case in _cases(cfg):
+        groups.setdefault(case[3:], []).append(case)
+    return groups
+
+
+def _round_robin(fns, budget_s=6.0, rounds=5):
+    """Median seconds per function over interleaved rounds (warm-up done by the caller)."""
+    ts = {k: [] for k in fns}
     t_end = time.perf_counter() + budget_s
-    while len(ts) < reps and (len(ts) < 2 or time.perf_counter() < t_end):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    for i in range(rounds):
+        if i >= 2 and time.perf_counter() > t_end:
+            break
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            ts[k].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in ts.items()}
 
 
 # --- torch -----------------------------------------------------------------------------------
@@ -112,13 +125,16 @@ def _torch_call(impl, mode, pas, w, h, q):
 
 
 def worker_torch_time(cfg):
-    for case in _cases(cfg):
-        run = _torch_call(*case)
-        t0 = time.perf_counter()
-        run()
-        first = time.perf_counter() - t0
-        ms = 1e3 * _median_time(run, budget_s=3.0 if case[0] == "fast" else 1.0)
-        print(json.dumps({"case": case, "ms": ms, "first_ms": 1e3 * first}), flush=True)
+    for cases in _groups(cfg).values():
+        runs, first = {}, {}
+        for case in cases:
+            runs[case] = _torch_call(*case)
+            t0 = time.perf_counter()
+            runs[case]()  # warm-up: compiles (torch.compile), touches the allocator
+            first[case] = time.perf_counter() - t0
+        for case, s in _round_robin(runs).items():
+            print(json.dumps({"case": case, "ms": 1e3 * s, "first_ms": 1e3 * first[case]}),
+                  flush=True)
 
 
 def _status_kb(key):
@@ -176,19 +192,22 @@ def _jax_fns(impl, mode, q, w, h):
 def worker_jax(cfg):
     import jax
 
-    for impl, mode, _, w, h, q in _cases(cfg):
-        if _ == "forward+backward":
-            continue  # one entry per (impl, mode, size): all its passes below
-        fns, args = _jax_fns(impl, mode, q, w, h)
-        for pas, fn in fns.items():
-            t0 = time.perf_counter()
-            compiled = jax.jit(fn).lower(*args).compile()
-            compile_s = time.perf_counter() - t0
-            temp = compiled.memory_analysis().temp_size_in_bytes
-            ms = 1e3 * _median_time(lambda c=compiled, a=args: jax.block_until_ready(c(*a)))
-            case = (impl, mode, pas, w, h, q)
-            print(json.dumps({"case": case, "ms": ms, "extra_bytes": temp,
-                              "first_ms": 1e3 * compile_s}), flush=True)
+    for cases in _groups(cfg).values():
+        runs, info = {}, {}
+        for impl, mode, _, w, h, q in cases:
+            if _ == "forward+backward":
+                continue  # one entry per (impl, mode): all its passes below
+            fns, args = _jax_fns(impl, mode, q, w, h)
+            for pas, fn in fns.items():
+                t0 = time.perf_counter()
+                compiled = jax.jit(fn).lower(*args).compile()
+                case = (impl, mode, pas, w, h, q)
+                info[case] = {"first_ms": 1e3 * (time.perf_counter() - t0),
+                              "extra_bytes": compiled.memory_analysis().temp_size_in_bytes}
+                runs[case] = lambda c=compiled, a=args: jax.block_until_ready(c(*a))
+                runs[case]()  # warm-up
+        for case, s in _round_robin(runs).items():
+            print(json.dumps({"case": case, "ms": 1e3 * s, **info[case]}), flush=True)
     print(json.dumps({"lm": lm_rate(*cfg["lm"])}), flush=True)
 
 
@@ -292,7 +311,9 @@ def render(rows, lm, cfg, wall_s):
         f"`speed-up` = plain reference time / this time (plain runs at {rw}x{rh} only). "
         "`extra MB`: torch VmHWM - VmRSS across the call; JAX XLA's temp_size_in_bytes. "
         "`first ms`: the first call (torch: includes torch.compile, cold cache; JAX: "
-        "lower+compile).",
+        "lower+compile). The plain JAX reference is the loop unrolled under jit: 0.5-1 s here "
+        "at 1024x768 q4 soft, far slower than the 0.066 s the issue quotes for its plain XLA "
+        "version, so its JAX speed-ups flatter the fast path; compare the absolute ms.",
         "",
         "| backend | impl | mode | pass | size | quality | median ms | speed-up | extra MB "
         "| first ms |",
