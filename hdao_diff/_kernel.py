@@ -84,6 +84,14 @@ def gather_term(ops, pl: Planes, rx, ry, weights, accept, reject, soft):
     return out
 
 
+def plain_gather_loop(ops, pl: Planes, rec: Recipe, accept, reject, soft):
+    """The gather loop as plain Python over the recipe (the definition; autograd sees all)."""
+    occ = 0.0
+    for g, (rx, ry) in enumerate(rec.gathers):
+        occ = occ + gather_term(ops, pl, rx, ry, rec.weights[g], accept, reject, soft)
+    return occ
+
+
 def normal_gate(ops, n, accept_angle, inv_angle, temperature):
     """The normal rejection multiplier f (0 on flat regions), from unit normals (..., 3, H, W)."""
     h, w = n.shape[-2], n.shape[-1]
@@ -166,12 +174,7 @@ def hdao_kernel(
     if normals is not None:
         normals = normalise(ops, normals)
     pl = make_planes(ops, z, rec, normals, normal_scale)
-    if gather_loop is None:
-        occ = 0.0
-        for g, (rx, ry) in enumerate(rec.gathers):
-            occ = occ + gather_term(ops, pl, rx, ry, rec.weights[g], accept, reject, soft)
-    else:
-        occ = gather_loop(ops, pl, rec, accept, reject, soft)
+    occ = (gather_loop or plain_gather_loop)(ops, pl, rec, accept, reject, soft)
     k = 2.0
     if normals is not None:
         occ = occ * normal_gate(ops, normals, accept_angle, inv_ang, temperature)

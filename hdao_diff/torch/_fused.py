@@ -251,6 +251,10 @@ def _plain_backward(rec, G, zc, zp, fp, znc, znp, a, r, ia, ir):
 
 def gather_loop(ops, pl: _kernel.Planes, rec: Recipe, accept, reject, soft):
     """The kernel's `gather_loop` hook: the summed gather terms, fast and memory-lean."""
+    if torch.compiler.is_compiling():
+        # Under torch.compile the caller's graph is traced whole: dynamo cannot trace an
+        # autograd.Function with a custom jvp, and inductor fuses the plain loop itself.
+        return _kernel.plain_gather_loop(ops, pl, rec, accept, reject, soft)
     ia, ir = soft if soft is not None else (None, None)
     args = (pl.zc, pl.z_pad, pl.fin_pad, pl.zn_c, pl.zn_pad, accept, reject, ia, ir)
     if soft is None:  # the hard test has zero derivatives: no graph, no tangents
