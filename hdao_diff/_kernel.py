@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from ._effects import Effects
 from ._params import GATE_CENTRE, soft_scales
 from ._pattern import LANES, NORMAL_PAD, NORMAL_PAIRS, Recipe
 
@@ -175,8 +176,7 @@ def hdao_kernel(
         normals = normalise(ops, normals)
     pl = make_planes(ops, z, rec, normals, normal_scale)
     occ = (gather_loop or plain_gather_loop)(ops, pl, rec, accept, reject, soft)
-    k = 2.0
     if normals is not None:
         occ = occ * normal_gate(ops, normals, accept_angle, inv_ang, temperature)
-        k = 3.0
+    k = Effects(normals=normals is not None).normalisation
     return finish(ops, occ, ops.isfinite(z), mask, intensity, k * rec.total)
