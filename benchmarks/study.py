@@ -140,14 +140,6 @@ def upsample_nearest(a: np.ndarray, height: int, width: int) -> np.ndarray:
     return np.ascontiguousarray(a[..., rows[:, None], cols[None, :]])
 
 
-def radius_px(fov_deg: float, target: Any, radius: float) -> float:
-    """The world AO radius in pixels at the view's median depth (pinhole, horizontal fov), the
-    quantity the fit app derives its kernel-scale candidates from."""
-    focal_px = target.shape[1] / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
-    z = np.asarray(target.z)[np.asarray(target.counted)]
-    return float(radius * focal_px / np.median(z))
-
-
 def median_ms(runs: Sequence[float]) -> float:
     return 1000.0 * statistics.median(runs)
 
@@ -157,7 +149,7 @@ def _finite_or_none(x: float) -> float | None:
 
 
 def _bar(iterable, progress: bool | None, **kw):
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     return tqdm(iterable, disable=progress is False, **kw)
 
@@ -166,7 +158,7 @@ def _bar(iterable, progress: bool | None, **kw):
 def load_scene_targets(cfg: Mapping[str, Any], cache: str, progress: bool | None):
     """Per scene: (targets, projected radii in px, G-buffers), rendered or from the cache."""
     from fit import groundtruth
-    from fit.app import scene_effects
+    from fit.app import projected_radius_px, scene_effects
     from fit.objective import target_from_gbuffer
     from fit.scenes import get_scene
 
@@ -182,7 +174,7 @@ def load_scene_targets(cfg: Mapping[str, Any], cache: str, progress: bool | None
             t = target_from_gbuffer(gb, effects, scene.stem(v))
             gb.meta["view_name"] = scene.stem(v)
             targets.append(t)
-            radii.append(radius_px(scene.views[v].fov, t, float(gb.meta["radius"])))
+            radii.append(projected_radius_px(scene.views[v].fov, t, float(gb.meta["radius"])))
             gbs.append(gb)
         out[name] = (targets, radii, gbs)
     return out

@@ -150,11 +150,12 @@ def _continue(problems, y, temperatures, sv: _Solve, progress, log):
     """Run stages on every problem at once (vmapped when several); appends to log[i]."""
     batched = len(problems) > 1
     data = stack_targets(problems) if batched else list(problems[0])
-    y = jnp.asarray(y)
+    y = np.array(y, np.float32).reshape(len(problems), -1)  # each problem's current point
     bar = tqdm(temperatures, desc=f"fit scale {sv.kernel_scale[0]:g}",
                disable=progress is False, leave=False)
     for temp in bar:
-        y_new, res, n, loss = sv.run(data, y if batched else y[0], jnp.float32(temp))
+        y_new, res, n, loss = sv.run(data, jnp.asarray(y if batched else y[0]),
+                                     jnp.float32(temp))
         y_new, res, n, loss = (np.atleast_1d(np.asarray(a)) for a in (y_new, res, n, loss))
         y_new = y_new.reshape(len(problems), -1)
         for i, targets in enumerate(problems):
@@ -170,9 +171,7 @@ def _continue(problems, y, temperatures, sv: _Solve, progress, log):
             log[i]["stages"].append(Stage(temp, int(n[i]), float(loss[i]), mse, name))
             log[i]["ys"].append(y_new[i])
             log[i]["last"] = name
-        y = jnp.asarray(np.stack([lg["ys"][-1] if lg["ys"] else y0 for lg, y0 in
-                                  zip(log, np.asarray(y).reshape(len(problems), -1),
-                                      strict=True)]))
+            y[i] = y_new[i]  # warm start of the next stage
         bar.set_postfix(T=temp)
     bar.close()
 
