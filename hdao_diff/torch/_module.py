@@ -9,13 +9,13 @@ from typing import Any
 import torch
 from torch import nn
 
-from .. import _depth, _module, _params_file
+from .. import _module, _params_file
 from .._checks import check_float, image_size, same_size
 from .._errors import ShapeError
 from .._params import DEFAULTS, PARAM_NAMES
 from .._pattern import MSAA_POSITIONS
 from . import _ops
-from ._depth import resolve_msaa
+from ._depth import linearize_depth, resolve_msaa
 from ._hdao import hdao
 
 
@@ -125,7 +125,7 @@ class HDAO(nn.Module):
                       (depth.shape[0], *depth.shape[2:]))
             check_float("color", _ops.kind(color), color.dtype)
         # Linearise before resolving, so "min" is the nearest sample in every encoding.
-        z = self._linearize(depth)
+        z = linearize_depth(depth, self.near, self.far, self.depth_kind)
         if z.shape[1] > 1:
             z = resolve_msaa(z, self.msaa_resolve)
         h, w = z.shape[-2:]
@@ -149,16 +149,6 @@ class HDAO(nn.Module):
         if color is None:
             return ao
         return color * ao.to(color.dtype)
-
-    def _linearize(self, depth: torch.Tensor) -> torch.Tensor:
-        # linearize_depth's own checks call float() on a tensor that may require grad (a
-        # UserWarning, an error under the test config); the same checks on a detached view.
-        d = _ops.float_input("depth", depth)
-        if _ops.eager():
-            dd = d.detach()
-            _depth.check_depth_values(self.depth_kind, torch.isnan(dd).any(), dd.min(), dd.max(),
-                                      self.near, self.far)
-        return _depth.linearize(_ops, d, self.near, self.far, self.depth_kind)
 
     def _blur(self, ao, z, reject, mask):
         from kornia.filters import joint_bilateral_blur  # kornia is needed only with a blur
