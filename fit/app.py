@@ -176,10 +176,10 @@ def fit_problems(
                                              quality, width)
     results = fit_many([p.targets for p in problems], candidates, quality=quality,
                        solver=solver, progress=progress)
-    failed = [p.label for p, r in zip(problems, results, strict=True) if not r.ok]
+    failed = [f"{p.label} ({r.solver_result})"
+              for p, r in zip(problems, results, strict=True) if not r.ok]
     if failed:
-        raise RuntimeError(f"fit failed for {', '.join(failed)}: solver result "
-                           f"{results[0].solver_result}; nothing was written")
+        raise RuntimeError(f"fit failed for {', '.join(failed)}; nothing was written")
     written, summary = [], []
     for p, r in zip(problems, results, strict=True):
         d = os.path.join(out, p.label) if per_scene else out
