@@ -22,6 +22,7 @@ and builds no graph at all.
 
 from __future__ import annotations
 
+import math
 import os
 
 import torch
@@ -42,35 +43,122 @@ def _win(x, p, dx, dy, h, w):
     return x[..., p + dy : p + dy + h, p + dx : p + dx + w]
 
 
-def _fwd_gather(occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p):
-    """occ + this gather's weighted valleys; hard when ia is None. Offsets carry `_BIAS`."""
-    rx, ry = bx - _BIAS, by - _BIAS
-    h, w = zc.shape[-2], zc.shape[-1]
+class _Frame:
+    """Flat views for the compiled gathers: every operand is a 1-D slice of a contiguous array.
 
-    def pas(d):
+    With 2-D windows of the padded planes, inductor gives the window reads a row-by-row loop and
+    the contiguous planes a flat one, cannot fuse the two and writes every shared intermediate
+    of the backward to memory (~20 planes per gather). Flattened, a window at offset (dx, dy) is
+    the slice at `_start(p, wp, dx, dy)` of the padded plane, flattened and padded by p at both
+    ends. The domain is the h rows of the padded frame, border columns included: those pixels
+    read neighbouring rows' texels (finite), and their upstream gradient is 0.
+    """
+
+    def __init__(self, p: int, h: int, w: int):
+        self.p, self.h, self.w, self.wp, self.hp = p, h, w, w + 2 * p, h + 2 * p
+        self.n = h * self.wp
+
+    def centre(self, x_pad):  # the domain's values of a padded plane, flat
+        return x_pad[..., self.p : self.p + self.h, :].reshape(*x_pad.shape[:-2], self.n)
+
+    def ext(self, x_pad):  # a padded plane, flat, with p more at both ends
+        return F.pad(x_pad.reshape(*x_pad.shape[:-2], self.hp * self.wp), (self.p, self.p))
+
+    def image(self, x_dom):  # domain -> (..., h, w)
+        return x_dom.reshape(*x_dom.shape[:-1], self.h, self.wp)[..., self.p : self.p + self.w]
+
+    def to_domain(self, x):  # (..., h, w) -> domain, zero border columns
+        return F.pad(x, (self.p, self.p)).reshape(*x.shape[:-2], self.n)
+
+    def padded(self, x_ext):  # ext -> (..., h + 2p, w + 2p)
+        core = x_ext[..., self.p : self.p + self.hp * self.wp]
+        return core.reshape(*x_ext.shape[:-1], self.hp, self.wp)
+
+
+def _start(p, wp, dx, dy):
+    return p + (p + dy) * wp + dx
+
+
+def _shifted(x_ext, p, wp, n, dx, dy):
+    """The domain shifted by (dx, dy), read from a flat padded plane (`_Frame.ext`)."""
+    start = _start(p, wp, dx, dy)
+    return x_ext[..., start : start + n]
+
+
+def _cutoff(dtype: torch.dtype) -> float:
+    """Valley terms below this are dropped (set to exactly 0): the cube root of the smallest
+    normal number, so no product of up to three factors of the derivatives is subnormal.
+    (2.3e-13 in float32, far below its resolution of an AO sum; 6e-103 in float64.)"""
+    return torch.finfo(dtype).tiny ** (1.0 / 3.0)
+
+
+def _denoms(d, a, r, ia, ir, lim):
+    """One sample's e1 = exp(-(d - a) ia), e2 = exp(-(r - d) ir) and the soft test's
+    denominators 1 + e1, 1 + e2 (its value is 1 / ((1 + e1)(1 + e2))). No exp leaves
+    [cut, e / cut]: below cut it is exactly 0 (1 + e rounds to 1 anyway, and the derivative
+    e / (1 + e) must vanish too); above 1 / cut the pair is dropped (`_pair_value`)."""
+    x1, x2 = (a - d) * ia, (d - r) * ir
+    # lim + 1: a clamped e is e / cut, so the pair is dropped despite any rounding of exp
+    e1 = torch.where(x1 < -lim, 0.0, torch.exp(torch.clamp(x1, -lim, lim + 1.0)))
+    e2 = torch.where(x2 < -lim, 0.0, torch.exp(torch.clamp(x2, -lim, lim + 1.0)))
+    return e1, e2, 1.0 + e1, 1.0 + e2
+
+
+def _pair_value(p_a, p_b, cut):
+    """A twin pair's soft value 1 / (P_A P_B), or exactly 0 once it is below `cut`.
+
+    This is the product of the four sigmoids with one division instead of four, and it never
+    forms a subnormal number: sigmoids of far-off samples underflow through the subnormal
+    range, where x86 arithmetic takes a microcode assist per operation (3-4x slower here)."""
+    prod = p_a * p_b
+    big = 1.0 / cut
+    return torch.where(prod < big, 1.0 / torch.clamp(prod, max=big), 0.0)
+
+
+def _fwd_gather(occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p, wp, cut):
+    """occ + this gather's weighted valleys, on flat frames (see `_Frame`); hard when ia is
+    None. Offsets carry `_BIAS`."""
+    rx, ry = bx - _BIAS, by - _BIAS
+    n = zc.shape[-1]
+    lim = -math.log(cut)
+
+    def hard(d):
+        return ((d > a) & (d < r)).to(d.dtype)
+
+    def pair(cen, img, oa, ob):
+        da, db = cen - _shifted(img, p, wp, n, *oa), cen - _shifted(img, p, wp, n, *ob)
         if ia is None:
-            return ((d > a) & (d < r)).to(d.dtype)
-        return torch.sigmoid((d - a) * ia) * torch.sigmoid((r - d) * ir)
+            return hard(da) * hard(db)
+        _, _, d1a, d2a = _denoms(da, a, r, ia, ir, lim)
+        _, _, d1b, d2b = _denoms(db, a, r, ia, ir, lim)
+        return _pair_value(d1a * d2a, d1b * d2b, cut)
 
     for i, (lx, ly) in enumerate(LANES):
         oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
-        v = pas(zc - _win(zp, p, *oa, h, w)) * pas(zc - _win(zp, p, *ob, h, w))
+        v = pair(zc, zp, oa, ob)
         if znp is not None:
-            v = v + pas(znc - _win(znp, p, *oa, h, w)) * pas(znc - _win(znp, p, *ob, h, w))
-        occ = occ + v * (_win(fp, p, *oa, h, w) * _win(fp, p, *ob, h, w)) * wts[i]
+            v = v + pair(znc, znp, oa, ob)
+        fin = _shifted(fp, p, wp, n, *oa) * _shifted(fp, p, wp, n, *ob)
+        occ = occ + v * fin * wts[i]
     return occ
 
 
-def _pair_grads(c, dA, dB, a, r, ia, ir):
+def _pair_grads(c, dA, dB, a, r, ia, ir, cut):
     """One soft twin pair's derivatives, for upstream weight c (G * fin * fin * weight).
 
     P(d) = s1 s2, s1 = sigmoid((d - a) ia), s2 = sigmoid((r - d) ir); the pair is P(dA) P(dB).
+    With q = 1 - s = e s: d/d(dA) = v (q1a ia - q2a ir), and the like for the parameters.
     Returns d/d(dA), d/d(dB) and the per-pixel integrands of d/da, d/dr, d/dia, d/dir.
     """
-    s1a, s2a = torch.sigmoid((dA - a) * ia), torch.sigmoid((r - dA) * ir)
-    s1b, s2b = torch.sigmoid((dB - a) * ia), torch.sigmoid((r - dB) * ir)
-    cv = c * (s1a * s2a) * (s1b * s2b)
-    q1a, q2a, q1b, q2b = 1.0 - s1a, 1.0 - s2a, 1.0 - s1b, 1.0 - s2b
+    lim = -math.log(cut)
+    e1a, e2a, d1a, d2a = _denoms(dA, a, r, ia, ir, lim)
+    e1b, e2b, d1b, d2b = _denoms(dB, a, r, ia, ir, lim)
+    p_a, p_b = d1a * d2a, d1b * d2b
+    v = _pair_value(p_a, p_b, cut)
+    u, t = v * p_b, v * p_a  # 1 / P_A and 1 / P_B (0 with v): the per-sample sigmoids follow
+    q1a, q2a = e1a * (u * d2a), e2a * (u * d1a)
+    q1b, q2b = e1b * (t * d2b), e2b * (t * d1b)
+    cv = c * v
     gA = cv * (q1a * ia - q2a * ir)
     gB = cv * (q1b * ia - q2b * ir)
     g_a = cv * (q1a + q1b)  # times -ia
@@ -86,28 +174,32 @@ def _shift(x, p, dx, dy):
     return F.pad(x, (p + dx, p - dx, p + dy, p - dy))
 
 
-def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p):
-    """One soft gather's backward, accumulated: grads of the centre planes (gzc, gznc), of the
-    padded sample planes (gzp, gznp; the scatter to p + o) and per-pixel integrands of the
-    parameter grads (acc: (4, ...) for a, r, ia, ir, summed once at the end)."""
+def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p,
+                wp, cut):
+    """One soft gather's backward on flat frames, accumulated: grads of the centre planes (gzc,
+    gznc), of the sample frames (gzp, gznp: the scatter to each sample's texel, as one padded
+    view per lane and side) and of the parameters a, r, ia, ir (acc, summed here)."""
     rx, ry = bx - _BIAS, by - _BIAS
-    h, w = zc.shape[-2], zc.shape[-1]
+    n, ln = zc.shape[-1], zp.shape[-1]
     s_a = s_r = s_ia = s_ir = 0.0
+
+    def scatter(g, dx, dy):
+        start = _start(p, wp, dx, dy)
+        return F.pad(g, (start, ln - start - n))
+
+    paths = [(zc, zp)] if znp is None else [(zc, zp), (znc, znp)]
+    outs = [[gzc, gzp], [gznc, gznp]]
     for i, (lx, ly) in enumerate(LANES):
         oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
-        c = G * (_win(fp, p, *oa, h, w) * _win(fp, p, *ob, h, w)) * wts[i]
-        dA, dB = zc - _win(zp, p, *oa, h, w), zc - _win(zp, p, *ob, h, w)
-        gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir)
-        gzc = gzc + (gA + gB)
-        gzp = gzp - _shift(gA, p, *oa) - _shift(gB, p, *ob)
-        s_a, s_r, s_ia, s_ir = s_a + g_a, s_r + g_r, s_ia + g_ia, s_ir + g_ir
-        if znp is not None:
-            dA, dB = znc - _win(znp, p, *oa, h, w), znc - _win(znp, p, *ob, h, w)
-            gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir)
-            gznc = gznc + (gA + gB)
-            gznp = gznp - _shift(gA, p, *oa) - _shift(gB, p, *ob)
+        c = G * (_shifted(fp, p, wp, n, *oa) * _shifted(fp, p, wp, n, *ob)) * wts[i]
+        for k, (cen, img) in enumerate(paths):
+            dA, dB = cen - _shifted(img, p, wp, n, *oa), cen - _shifted(img, p, wp, n, *ob)
+            gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir, cut)
+            outs[k][0] = outs[k][0] + (gA + gB)
+            outs[k][1] = outs[k][1] - scatter(gA, *oa) - scatter(gB, *ob)
             s_a, s_r, s_ia, s_ir = s_a + g_a, s_r + g_r, s_ia + g_ia, s_ir + g_ir
-    acc = acc + torch.stack([-ia * s_a, ir * s_r, s_ia, s_ir])
+    acc = acc + torch.stack([-ia * s_a.sum(-1), ir * s_r.sum(-1), s_ia.sum(-1), s_ir.sum(-1)])
+    (gzc, gzp), (gznc, gznp) = outs
     return gzc, gznc, acc, gzp, gznp
 
 
@@ -134,19 +226,30 @@ def _impl(name: str, fn, zc: torch.Tensor):
     return _compiled[name]
 
 
+def _flat_inputs(rec: Recipe, zc, zp, fp, znc, znp):
+    """The frame and the flat operands of the compiled gathers: centres on the domain, sample
+    planes as ext (a zero-padding pad never reaches the result: see `_Frame`)."""
+    fr = _Frame(rec.pad, zc.shape[-2], zc.shape[-1])
+    nrm = znp is not None
+    return fr, (fr.centre(zp), fr.ext(zp), fr.ext(fp),
+                fr.centre(znp) if nrm else None, fr.ext(znp) if nrm else None)
+
+
 def _forward(rec: Recipe, zc, zp, fp, znc, znp, a, r, ia, ir):
     """The summed gathers, no autograd graph. Inputs are detached: dynamo would read `.grad` of
     non-leaf inputs (a UserWarning) and the derivatives are this module's business anyway."""
     zc, zp, fp, znc, znp, a, r, ia, ir = (
         None if x is None else x.detach() for x in (zc, zp, fp, znc, znp, a, r, ia, ir)
     )
-    occ = torch.zeros_like(zc)
+    fr, planes = _flat_inputs(rec, zc, zp, fp, znc, znp)
+    occ = torch.zeros_like(planes[0])
     wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
     impl = _impl("fwd", _fwd_gather, zc)
+    cut = _cutoff(zc.dtype)
     for g, (rx, ry) in enumerate(rec.gathers):
-        args = (occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, rec.pad)
+        args = (occ, *planes, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, fr.p, fr.wp, cut)
         occ = _run(impl, _fwd_gather, args)
-    return occ
+    return fr.image(occ).contiguous()
 
 
 def _run(impl, fn, args):
@@ -159,7 +262,8 @@ def _run(impl, fn, args):
         return fn(*args)
 
 
-def _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp, tpar, wts, rx, ry, p):
+def _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp, tpar, wts, rx, ry, p,
+                cut):
     """t + this soft gather's tangent, for tangents of the planes and tpar = (a, r, ia, ir)."""
     h, w = zc.shape[-2], zc.shape[-1]
 
@@ -175,7 +279,7 @@ def _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp, tpa
             paths.append((znc, znp, tznc, tznp))
         for cen, img, tc, ti in paths:
             dA, dB = cen - _win(img, p, *oa, h, w), cen - _win(img, p, *ob, h, w)
-            gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir)
+            gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir, cut)
             tA = tg(tc) - (0.0 if ti is None else _win(ti, p, *oa, h, w))
             tB = tg(tc) - (0.0 if ti is None else _win(ti, p, *ob, h, w))
             t = t + gA * tA + gB * tB + g_a * (-ia * ta) + g_r * (ir * tr) + g_ia * tia + g_ir * tir
@@ -203,7 +307,7 @@ class _Gathers(torch.autograd.Function):
         t = torch.zeros_like(zc)
         for g, (rx, ry) in enumerate(rec.gathers):
             t = _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp,
-                            (ta, tr, tia, tir), wts[g], rx, ry, rec.pad)
+                            (ta, tr, tia, tir), wts[g], rx, ry, rec.pad, _cutoff(zc.dtype))
         return t
 
     @staticmethod
@@ -216,18 +320,24 @@ class _Gathers(torch.autograd.Function):
         zc, zp, fp, znc, znp, a, r, ia, ir = (
             None if x is None else x.detach() for x in (zc, zp, fp, znc, znp, a, r, ia, ir)
         )
+        fr, planes = _flat_inputs(rec, zc, zp, fp, znc, znp)
+        zc_d, zp_e, _, znc_d, znp_e = planes
         nrm = znp is not None
-        st = [torch.zeros_like(zc), torch.zeros_like(znc) if nrm else None,
-              torch.zeros((4, *zc.shape), dtype=zc.dtype, device=zc.device),
-              torch.zeros_like(zp), torch.zeros_like(znp) if nrm else None]
+        st = [torch.zeros_like(zc_d), torch.zeros_like(znc_d) if nrm else None,
+              torch.zeros((4, *zc.shape[:-2]), dtype=zc.dtype, device=zc.device),
+              torch.zeros_like(zp_e), torch.zeros_like(znp_e) if nrm else None]
         wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
         impl = _impl("bwd", _bwd_gather, zc)
+        cut = _cutoff(zc.dtype)
+        G = fr.to_domain(G)
         for g, (rx, ry) in enumerate(rec.gathers):
-            args = (zc, zp, fp, znc, znp, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, rec.pad)
+            args = (*planes, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, fr.p, fr.wp, cut)
             st = list(_run(impl, _bwd_gather, (G, *st, *args)))
         g_zc, g_znc, acc, g_zp, g_znp = st
-        sums = acc.reshape(4, -1).sum(-1)
-        grads = [g_zc, g_zp, None, g_znc, g_znp, *sums.unbind()]
+        g_zc, g_zp = fr.image(g_zc), fr.padded(g_zp)
+        if nrm:
+            g_znc, g_znp = fr.image(g_znc), fr.padded(g_znp)
+        grads = [g_zc, g_zp, None, g_znc, g_znp, *acc.reshape(4, -1).sum(-1).unbind()]
         need = ctx.needs_input_grad[1:]
         return (None, *[gr if n else None for gr, n in zip(grads, need, strict=True)])
 
