@@ -6,12 +6,14 @@ the backends handle their own batching conventions and validation, and map these
 
     ops.pad(x, p)            clamp-to-edge padding of the last two dims by p texels
     ops.window(xp, p, dx, dy, h, w)   the (h, w) view of padded xp whose top-left is (dx, dy)
-    ops.sigmoid, ops.where, ops.isfinite, ops.clip, ops.maximum, ops.sqrt, ops.abs
+    ops.sigmoid, ops.exp, ops.where, ops.isfinite, ops.clip, ops.maximum, ops.sqrt, ops.abs
+    ops.tiny(x)              the smallest normal number of x's dtype (a Python float)
     ops.as_float(b, like)    bool -> float array of like's dtype
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -83,6 +85,94 @@ def gather_term(ops, pl: Planes, rx, ry, weights, accept, reject, soft):
             )
         out = out + v * (fa[i] * fb[i]) * weights[i]
     return out
+
+
+# --- The soft twin pair in closed form: the fast paths' forward and derivative arithmetic ----
+# The same function as `_pass(da) * _pass(db)`, up to rounding and terms below `cutoff`.
+
+
+def cutoff(ops, like) -> float:
+    """Valley terms below this are dropped (set to exactly 0): the cube root of the smallest
+    normal number of like's dtype, so no product of up to three factors of the derivatives is
+    subnormal. (2.3e-13 in float32, far below its resolution of an AO sum; 6e-103 in float64.)
+    The derivative of a dropped term, at most cutoff / temperature-width, is dropped with it."""
+    return ops.tiny(like) ** (1.0 / 3.0)
+
+
+def _denoms(ops, d, a, r, ia, ir, lim):
+    """One sample's e1 = exp(-(d - a) ia), e2 = exp(-(r - d) ir) and the soft test's
+    denominators 1 + e1, 1 + e2 (its value is 1 / ((1 + e1)(1 + e2))). No exp leaves
+    [cut, e / cut]: below cut it is exactly 0 (1 + e rounds to 1 anyway, and the derivative
+    e / (1 + e) must vanish too); above 1 / cut the pair is dropped (`pair_value`)."""
+    x1, x2 = (a - d) * ia, (d - r) * ir
+    # lim + 1: a clamped e is e / cut, so the pair is dropped despite any rounding of exp
+    e1 = ops.where(x1 < -lim, 0.0, ops.exp(ops.clip(x1, -lim, lim + 1.0)))
+    e2 = ops.where(x2 < -lim, 0.0, ops.exp(ops.clip(x2, -lim, lim + 1.0)))
+    return e1, e2, 1.0 + e1, 1.0 + e2
+
+
+def _pair_value(ops, p_a, p_b, cut):
+    """A twin pair's soft value 1 / (P_A P_B), or exactly 0 once it is below `cut`.
+
+    This is the product of the four sigmoids with one division instead of four, and it never
+    forms a subnormal number: sigmoids of far-off samples underflow through the subnormal
+    range, where x86 arithmetic takes a microcode assist per operation (3-4x slower, torch on
+    CPU; XLA flushes subnormals to zero itself)."""
+    prod = p_a * p_b
+    big = 1.0 / cut
+    return ops.where(prod < big, 1.0 / ops.clip(prod, None, big), 0.0)
+
+
+def pair_value(ops, dA, dB, a, r, ia, ir, cut):
+    """The soft value of the twin pair with centre-minus-sample depths dA, dB."""
+    lim = -math.log(cut)
+    _, _, d1a, d2a = _denoms(ops, dA, a, r, ia, ir, lim)
+    _, _, d1b, d2b = _denoms(ops, dB, a, r, ia, ir, lim)
+    return _pair_value(ops, d1a * d2a, d1b * d2b, cut)
+
+
+def pair_grads(ops, c, dA, dB, a, r, ia, ir, cut):
+    """One soft twin pair's value and derivatives, for an upstream weight c.
+
+    P(d) = s1 s2, s1 = sigmoid((d - a) ia), s2 = sigmoid((r - d) ir); the pair is
+    v = P(dA) P(dB). With q = 1 - s = e s: d/d(dA) = v (q1a ia - q2a ir), and the like for the
+    parameters. Returns v and, each times c, d/d(dA), d/d(dB) and the per-pixel integrands of
+    d/da (times -ia), d/dr (times ir), d/dia and d/dir.
+    """
+    lim = -math.log(cut)
+    e1a, e2a, d1a, d2a = _denoms(ops, dA, a, r, ia, ir, lim)
+    e1b, e2b, d1b, d2b = _denoms(ops, dB, a, r, ia, ir, lim)
+    p_a, p_b = d1a * d2a, d1b * d2b
+    v = _pair_value(ops, p_a, p_b, cut)
+    u, t = v * p_b, v * p_a  # 1 / P_A and 1 / P_B (0 with v): the per-sample sigmoids follow
+    q1a, q2a = e1a * (u * d2a), e2a * (u * d1a)
+    q1b, q2b = e1b * (t * d2b), e2b * (t * d1b)
+    cv = c * v
+    gA = cv * (q1a * ia - q2a * ir)
+    gB = cv * (q1b * ia - q2b * ir)
+    g_a = cv * (q1a + q1b)
+    g_r = cv * (q2a + q2b)
+    g_ia = cv * (q1a * (dA - a) + q1b * (dB - a))
+    g_ir = cv * (q2a * (r - dA) + q2b * (r - dB))
+    return v, gA, gB, g_a, g_r, g_ia, g_ir
+
+
+def pair_grads_sigmoid(ops, c, dA, dB, a, r, ia, ir):
+    """`pair_grads` through four sigmoids: what XLA compiles best (it flushes subnormals itself,
+    and its fusion keeps each sigmoid once, where the closed form's selects multiply the planes
+    it stores)."""
+    s1a, s2a = ops.sigmoid((dA - a) * ia), ops.sigmoid((r - dA) * ir)
+    s1b, s2b = ops.sigmoid((dB - a) * ia), ops.sigmoid((r - dB) * ir)
+    v = (s1a * s2a) * (s1b * s2b)
+    q1a, q2a, q1b, q2b = 1.0 - s1a, 1.0 - s2a, 1.0 - s1b, 1.0 - s2b
+    cv = c * v
+    gA = cv * (q1a * ia - q2a * ir)
+    gB = cv * (q1b * ia - q2b * ir)
+    g_a = cv * (q1a + q1b)
+    g_r = cv * (q2a + q2b)
+    g_ia = cv * (q1a * (dA - a) + q1b * (dB - a))
+    g_ir = cv * (q2a * (r - dA) + q2b * (r - dB))
+    return v, gA, gB, g_a, g_r, g_ia, g_ir
 
 
 def plain_gather_loop(ops, pl: Planes, rec: Recipe, accept, reject, soft):

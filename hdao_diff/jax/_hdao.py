@@ -2,32 +2,14 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .. import _kernel
 from .._checks import check_bool, image_size, same_size
 from .._params import DEFAULTS, check_temperature
-from .._pattern import Recipe, check_kernel_scale, recipe
-from . import _ops
-
-
-def _scan_gathers(ops, pl, rec: Recipe, accept, reject, soft):
-    """The gather loop as a checkpointed lax.scan: one compiled body, and reverse mode stores
-    only the running sum per gather (the body is recomputed). Forward mode (jax.linearize, as
-    optimistix uses) works through it unchanged."""
-    offsets = jnp.asarray(rec.gathers, dtype=jnp.int32)
-    weights = jnp.asarray(rec.weights, dtype=pl.zc.dtype)
-
-    @jax.checkpoint
-    def body(occ, xs):
-        (rx, ry), w = xs
-        return occ + _kernel.gather_term(ops, pl, rx, ry, w, accept, reject, soft), None
-
-    occ0 = jnp.zeros_like(pl.zc)
-    occ, _ = jax.lax.scan(body, occ0, ((offsets[:, 0], offsets[:, 1]), weights))
-    return occ
+from .._pattern import check_kernel_scale, recipe
+from . import _gathers, _ops
 
 
 def hdao(
@@ -94,5 +76,5 @@ def hdao(
         accept_angle=ang,
         mask=m,
         temperature=t,
-        gather_loop=_scan_gathers,
+        gather_loop=_gathers.gather_loop,
     )

@@ -40,6 +40,11 @@ isfinite = jnp.isfinite
 abs = jnp.abs  # noqa: A001
 sqrt = jnp.sqrt
 maximum = jnp.maximum
+exp = jnp.exp
+
+
+def tiny(x) -> float:
+    return float(jnp.finfo(x.dtype).tiny)
 
 
 def clip(x, lo, hi):

@@ -22,7 +22,6 @@ and builds no graph at all.
 
 from __future__ import annotations
 
-import math
 import os
 
 import torch
@@ -85,42 +84,11 @@ def _shifted(x_ext, p, wp, n, dx, dy):
     return x_ext[..., start : start + n]
 
 
-def _cutoff(dtype: torch.dtype) -> float:
-    """Valley terms below this are dropped (set to exactly 0): the cube root of the smallest
-    normal number, so no product of up to three factors of the derivatives is subnormal.
-    (2.3e-13 in float32, far below its resolution of an AO sum; 6e-103 in float64.)"""
-    return torch.finfo(dtype).tiny ** (1.0 / 3.0)
-
-
-def _denoms(d, a, r, ia, ir, lim):
-    """One sample's e1 = exp(-(d - a) ia), e2 = exp(-(r - d) ir) and the soft test's
-    denominators 1 + e1, 1 + e2 (its value is 1 / ((1 + e1)(1 + e2))). No exp leaves
-    [cut, e / cut]: below cut it is exactly 0 (1 + e rounds to 1 anyway, and the derivative
-    e / (1 + e) must vanish too); above 1 / cut the pair is dropped (`_pair_value`)."""
-    x1, x2 = (a - d) * ia, (d - r) * ir
-    # lim + 1: a clamped e is e / cut, so the pair is dropped despite any rounding of exp
-    e1 = torch.where(x1 < -lim, 0.0, torch.exp(torch.clamp(x1, -lim, lim + 1.0)))
-    e2 = torch.where(x2 < -lim, 0.0, torch.exp(torch.clamp(x2, -lim, lim + 1.0)))
-    return e1, e2, 1.0 + e1, 1.0 + e2
-
-
-def _pair_value(p_a, p_b, cut):
-    """A twin pair's soft value 1 / (P_A P_B), or exactly 0 once it is below `cut`.
-
-    This is the product of the four sigmoids with one division instead of four, and it never
-    forms a subnormal number: sigmoids of far-off samples underflow through the subnormal
-    range, where x86 arithmetic takes a microcode assist per operation (3-4x slower here)."""
-    prod = p_a * p_b
-    big = 1.0 / cut
-    return torch.where(prod < big, 1.0 / torch.clamp(prod, max=big), 0.0)
-
-
 def _fwd_gather(occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p, wp, cut):
     """occ + this gather's weighted valleys, on flat frames (see `_Frame`); hard when ia is
     None. Offsets carry `_BIAS`."""
     rx, ry = bx - _BIAS, by - _BIAS
     n = zc.shape[-1]
-    lim = -math.log(cut)
 
     def hard(d):
         return ((d > a) & (d < r)).to(d.dtype)
@@ -129,9 +97,7 @@ def _fwd_gather(occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p, wp, cut
         da, db = cen - _shifted(img, p, wp, n, *oa), cen - _shifted(img, p, wp, n, *ob)
         if ia is None:
             return hard(da) * hard(db)
-        _, _, d1a, d2a = _denoms(da, a, r, ia, ir, lim)
-        _, _, d1b, d2b = _denoms(db, a, r, ia, ir, lim)
-        return _pair_value(d1a * d2a, d1b * d2b, cut)
+        return _kernel.pair_value(_ops, da, db, a, r, ia, ir, cut)
 
     for i, (lx, ly) in enumerate(LANES):
         oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
@@ -141,31 +107,6 @@ def _fwd_gather(occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p, wp, cut
         fin = _shifted(fp, p, wp, n, *oa) * _shifted(fp, p, wp, n, *ob)
         occ = occ + v * fin * wts[i]
     return occ
-
-
-def _pair_grads(c, dA, dB, a, r, ia, ir, cut):
-    """One soft twin pair's derivatives, for upstream weight c (G * fin * fin * weight).
-
-    P(d) = s1 s2, s1 = sigmoid((d - a) ia), s2 = sigmoid((r - d) ir); the pair is P(dA) P(dB).
-    With q = 1 - s = e s: d/d(dA) = v (q1a ia - q2a ir), and the like for the parameters.
-    Returns d/d(dA), d/d(dB) and the per-pixel integrands of d/da, d/dr, d/dia, d/dir.
-    """
-    lim = -math.log(cut)
-    e1a, e2a, d1a, d2a = _denoms(dA, a, r, ia, ir, lim)
-    e1b, e2b, d1b, d2b = _denoms(dB, a, r, ia, ir, lim)
-    p_a, p_b = d1a * d2a, d1b * d2b
-    v = _pair_value(p_a, p_b, cut)
-    u, t = v * p_b, v * p_a  # 1 / P_A and 1 / P_B (0 with v): the per-sample sigmoids follow
-    q1a, q2a = e1a * (u * d2a), e2a * (u * d1a)
-    q1b, q2b = e1b * (t * d2b), e2b * (t * d1b)
-    cv = c * v
-    gA = cv * (q1a * ia - q2a * ir)
-    gB = cv * (q1b * ia - q2b * ir)
-    g_a = cv * (q1a + q1b)  # times -ia
-    g_r = cv * (q2a + q2b)  # times ir
-    g_ia = cv * (q1a * (dA - a) + q1b * (dB - a))
-    g_ir = cv * (q2a * (r - dA) + q2b * (r - dB))
-    return gA, gB, g_a, g_r, g_ia, g_ir
 
 
 def _shift(x, p, dx, dy):
@@ -194,7 +135,7 @@ def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir
         c = G * (_shifted(fp, p, wp, n, *oa) * _shifted(fp, p, wp, n, *ob)) * wts[i]
         for k, (cen, img) in enumerate(paths):
             dA, dB = cen - _shifted(img, p, wp, n, *oa), cen - _shifted(img, p, wp, n, *ob)
-            gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir, cut)
+            _, gA, gB, g_a, g_r, g_ia, g_ir = _kernel.pair_grads(_ops, c, dA, dB, a, r, ia, ir, cut)
             outs[k][0] = outs[k][0] + (gA + gB)
             outs[k][1] = outs[k][1] - scatter(gA, *oa) - scatter(gB, *ob)
             s_a, s_r, s_ia, s_ir = s_a + g_a, s_r + g_r, s_ia + g_ia, s_ir + g_ir
@@ -245,7 +186,7 @@ def _forward(rec: Recipe, zc, zp, fp, znc, znp, a, r, ia, ir):
     occ = torch.zeros_like(planes[0])
     wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
     impl = _impl("fwd", _fwd_gather, zc)
-    cut = _cutoff(zc.dtype)
+    cut = _kernel.cutoff(_ops, zc)
     for g, (rx, ry) in enumerate(rec.gathers):
         args = (occ, *planes, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, fr.p, fr.wp, cut)
         occ = _run(impl, _fwd_gather, args)
@@ -279,7 +220,7 @@ def _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp, tpa
             paths.append((znc, znp, tznc, tznp))
         for cen, img, tc, ti in paths:
             dA, dB = cen - _win(img, p, *oa, h, w), cen - _win(img, p, *ob, h, w)
-            gA, gB, g_a, g_r, g_ia, g_ir = _pair_grads(c, dA, dB, a, r, ia, ir, cut)
+            _, gA, gB, g_a, g_r, g_ia, g_ir = _kernel.pair_grads(_ops, c, dA, dB, a, r, ia, ir, cut)
             tA = tg(tc) - (0.0 if ti is None else _win(ti, p, *oa, h, w))
             tB = tg(tc) - (0.0 if ti is None else _win(ti, p, *ob, h, w))
             t = t + gA * tA + gB * tB + g_a * (-ia * ta) + g_r * (ir * tr) + g_ia * tia + g_ir * tir
@@ -307,7 +248,7 @@ class _Gathers(torch.autograd.Function):
         t = torch.zeros_like(zc)
         for g, (rx, ry) in enumerate(rec.gathers):
             t = _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp,
-                            (ta, tr, tia, tir), wts[g], rx, ry, rec.pad, _cutoff(zc.dtype))
+                            (ta, tr, tia, tir), wts[g], rx, ry, rec.pad, _kernel.cutoff(_ops, zc))
         return t
 
     @staticmethod
@@ -328,7 +269,7 @@ class _Gathers(torch.autograd.Function):
               torch.zeros_like(zp_e), torch.zeros_like(znp_e) if nrm else None]
         wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
         impl = _impl("bwd", _bwd_gather, zc)
-        cut = _cutoff(zc.dtype)
+        cut = _kernel.cutoff(_ops, zc)
         G = fr.to_domain(G)
         for g, (rx, ry) in enumerate(rec.gathers):
             args = (*planes, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, fr.p, fr.wp, cut)

@@ -34,6 +34,11 @@ where = torch.where
 isfinite = torch.isfinite
 abs = torch.abs  # noqa: A001
 sqrt = torch.sqrt
+exp = torch.exp
+
+
+def tiny(x) -> float:
+    return torch.finfo(x.dtype).tiny
 
 
 def clip(x, lo, hi):

@@ -1,0 +1,103 @@
+"""The JAX gather loop: a `lax.scan` over gathers, with a hand-written JVP for the soft test.
+
+The forward is the shared kernel's `gather_term` in a scan (one compiled body). Its derivative is
+a `jax.custom_jvp` (forward mode stays first-class: optimistix's least-squares solvers use
+`jax.linearize`); reverse mode is JAX's transpose of that rule. Written by hand rather than
+left to autodiff because the rule is much cheaper to transpose:
+- the parameter terms are summed over gathers in the primal scan (four planes), so the reverse
+  pass reduces them once instead of once per sample and broadcast (32 reductions per gather);
+- the tangent is linear in the depth tangent through one product per sample, and the scan body
+  is under `jax.checkpoint`, so reverse mode stores only the carries and recomputes the rest.
+Measured at 1024x768, quality 4 (docs/benchmarks.md): `jax.grad` w.r.t. the parameters 2.5x
+faster than autodiff of the same scan, w.r.t. depth and parameters 1.2x, `jacfwd` 1.3x.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
+
+from .. import _kernel
+from .._pattern import LANES, Recipe
+from . import _ops
+
+
+def _xs(rec: Recipe, like):
+    offsets = jnp.asarray(rec.gathers, dtype=jnp.int32)
+    return (offsets[:, 0], offsets[:, 1]), jnp.asarray(rec.weights, dtype=like.dtype)
+
+
+def _scan(pl: _kernel.Planes, rec: Recipe, accept, reject, soft):
+    """The summed `gather_term`s as one scan. Checkpointed for the hard test, the only one
+    autodiff goes through (its derivatives are zero; the soft test has its own JVP)."""
+
+    def body(occ, xs):
+        (rx, ry), w = xs
+        return occ + _kernel.gather_term(_ops, pl, rx, ry, w, accept, reject, soft), None
+
+    occ, _ = jax.lax.scan(jax.checkpoint(body), jnp.zeros_like(pl.zc), _xs(rec, pl.zc))
+    return occ
+
+
+def gather_loop(ops, pl: _kernel.Planes, rec: Recipe, accept, reject, soft):
+    """The kernel's `gather_loop` hook."""
+    del ops
+    if soft is None:
+        return _scan(pl, rec, accept, reject, None)
+    return _soft(rec, pl.zc, pl.z_pad, pl.fin_pad, pl.zn_c, pl.zn_pad, accept, reject, *soft)
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _soft(rec, zc, zp, fp, znc, znp, a, r, ia, ir):
+    pl = _kernel.Planes(h=zc.shape[-2], w=zc.shape[-1], pad=rec.pad, zc=zc, z_pad=zp,
+                        fin_pad=fp, zn_c=znc, zn_pad=znp)
+    return _scan(pl, rec, a, r, (ia, ir))
+
+
+def _jvp(rec, primals, tangents):
+    zc, zp, fp, znc, znp, a, r, ia, ir = primals
+    tzc, tzp, _, tznc, tznp, ta, tr, tia, tir = (
+        None if isinstance(t, SymbolicZero) else t for t in tangents
+    )
+    h, w, p = zc.shape[-2], zc.shape[-1], rec.pad
+    paths = [(zc, zp, tzc, tzp)]
+    if znp is not None:
+        paths.append((znc, znp, tznc, tznp))
+    # parameter terms: which of a, r, ia, ir move, and their per-pixel coefficient's factor
+    par = [(k, s) for k, (t, s) in enumerate(zip((ta, tr, tia, tir), (-ia, ir, 1.0, 1.0),
+                                                 strict=True)) if t is not None]
+    zero = jnp.zeros_like(zc)
+
+    def win(x, dx, dy):
+        return _ops.window(x, p, dx, dy, h, w)
+
+    def body(carry, xs):
+        occ, t, coef = carry
+        (rx, ry), wts = xs
+        coef = list(coef)
+        for i, (lx, ly) in enumerate(LANES):
+            oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
+            c = (win(fp, *oa) * win(fp, *ob)) * wts[i]
+            for cen, img, tc, ti in paths:
+                dA, dB = cen - win(img, *oa), cen - win(img, *ob)
+                v, gA, gB, *g = _kernel.pair_grads_sigmoid(_ops, c, dA, dB, a, r, ia, ir)
+                occ = occ + c * v
+                if tc is not None or ti is not None:
+                    tA = (0.0 if tc is None else tc) - (0.0 if ti is None else win(ti, *oa))
+                    tB = (0.0 if tc is None else tc) - (0.0 if ti is None else win(ti, *ob))
+                    t = t + gA * tA + gB * tB
+                for j, (k, _) in enumerate(par):
+                    coef[j] = coef[j] + g[k]
+        return (occ, t, tuple(coef)), None
+
+    init = (zero, zero, tuple(zero for _ in par))
+    (occ, t, coef), _ = jax.lax.scan(jax.checkpoint(body), init, _xs(rec, zc))
+    for (k, s), cf in zip(par, coef, strict=True):
+        t = t + cf * (s * (ta, tr, tia, tir)[k])
+    return occ, t
+
+
+_soft.defjvp(_jvp, symbolic_zeros=True)
