@@ -68,6 +68,10 @@ def _cases(cfg):
             for mode in ("hard", "soft"):
                 for pas in ("forward", "forward+backward") if mode == "soft" else ("forward",):
                     out.append((impl, mode, pas, w, h, q))
+    # torch only: the plain reference with subnormals flushed to zero, which shows how much of
+    # the fast path's speed-up is its subnormal-free arithmetic (XLA flushes them itself)
+    w, h = cfg["ref"]
+    out += [("plain-ftz", "soft", pas, w, h, 4) for pas in ("forward", "forward+backward")]
     return out
 
 
@@ -110,13 +114,25 @@ def _torch_call(impl, mode, pas, w, h, q):
     t = TEMPERATURE if mode == "soft" else None
 
     def run():
+        if impl == "plain-ftz":
+            torch.set_flush_denormal(True)
+            try:
+                return plain()
+            finally:
+                torch.set_flush_denormal(False)
+        return plain() if impl == "plain" else fast()
+
+    def fast():
+        return call(lambda zz, ps: hdt.hdao(zz, *ps, quality=q, kernel_scale=KS, temperature=t))
+
+    def plain():
+        return call(lambda zz, ps: _plain.torch_hdao(zz, *ps, q, KS, t))
+
+    def call(fn):
         zz = z.clone().requires_grad_(grad)
         ps = [torch.tensor(v, requires_grad=grad) for v in (REJECT, ACCEPT, INTENSITY)]
         with torch.set_grad_enabled(grad):
-            if impl == "fast":
-                ao = hdt.hdao(zz, *ps, quality=q, kernel_scale=KS, temperature=t)
-            else:
-                ao = _plain.torch_hdao(zz, *ps, q, KS, t)
+            ao = fn(zz, ps)
             if grad:
                 return torch.autograd.grad(ao.sum(), [zz, *ps])
             return ao
@@ -195,8 +211,8 @@ def worker_jax(cfg):
     for cases in _groups(cfg).values():
         runs, info = {}, {}
         for impl, mode, _, w, h, q in cases:
-            if _ == "forward+backward":
-                continue  # one entry per (impl, mode): all its passes below
+            if _ == "forward+backward" or impl == "plain-ftz":
+                continue  # one entry per (impl, mode): all its passes below; ftz: torch only
             fns, args = _jax_fns(impl, mode, q, w, h)
             for pas, fn in fns.items():
                 t0 = time.perf_counter()
@@ -276,7 +292,7 @@ def collect(cfg):
     for r in _worker(["--worker", "torch-time"] + (["--quick"] if cfg is QUICK else []), env):
         rows[("torch", *r["case"])] = {"ms": r["ms"], "first_ms": r["first_ms"]}
     print(f"torch times: {time.perf_counter() - t0:.0f} s", flush=True)
-    groups = sorted({(c[0], c[3], c[4]) for c in _cases(cfg)})
+    groups = sorted({(c[0], c[3], c[4]) for c in _cases(cfg) if c[0] != "plain-ftz"})
     for impl, w, h in groups:
         args = ["--worker", "torch-mem", "--impl", impl, "--size", f"{w}x{h}"]
         mem_env = {**env, "MALLOC_MMAP_THRESHOLD_": "65536"}
@@ -351,6 +367,10 @@ def targets(rows, lm, cfg):
         need = 4.0 if be == "torch" else 1.0
         out.append(line(f"{be} soft forward speed-up over the plain reference", f"{sp:.1f}x",
                         sp >= need, f">= {need:g}x"))
+        if be == "torch":
+            ftz = ms(be, "plain-ftz", "soft", "forward") / fwd
+            out.append(f"(for scale: over the plain reference with subnormals flushed to zero, "
+                       f"torch.set_flush_denormal(True): {ftz:.1f}x)")
         fb = ms(be, "fast", "soft", "forward+backward") / fwd
         out.append(line(f"{be} forward+backward / forward", f"{fb:.2f}", fb <= 3, "<= 3"))
         if be == "jax":

@@ -4,9 +4,17 @@ The shared kernel (`hdao_diff._kernel`) keeps everything around the gather loop 
 normalisation and gate, finish); this module replaces only the loop, through the kernel's
 `gather_loop` hook. Plain autograd would keep every sigmoid of every lane (~GBs at 1024x768);
 here the forward keeps only its inputs and the backward recomputes gather by gather, with the
-derivative of the soft valley test written out (sigmoid' = s (1 - s)). Its scatter to the sample
-texels lands in the padded gradient buffer; the replicate pad's own backward (autograd, outside)
-folds the border back.
+derivative of the soft valley test written out (`_kernel.pair_grads`). Its scatter to the
+sample texels lands in the padded gradient buffer; the replicate pad's own backward (autograd,
+outside) folds the border back.
+
+Two things make it fast on a CPU (measured at 1024x768, quality 4, docs/benchmarks.md):
+- the soft pair is evaluated in closed form without subnormal numbers (`_kernel.pair_value`):
+  the sigmoids of far-off samples underflow through the subnormal range, where every x86
+  operation takes a microcode assist; avoiding them made one compiled gather 3.9x faster;
+- every operand of a compiled gather is a 1-D slice of a flat, padded plane (`_Frame`), so
+  inductor runs each gather's backward as one fused loop instead of writing ~20 intermediate
+  planes to memory (forward+backward 3.3 -> 2.7x its forward).
 
 One gather is one function of symbolic offsets, compiled once by torch.compile (inductor) for
 every gather, quality and image size: the unrolled 20-gather graph fuses better but compiles in
@@ -109,12 +117,6 @@ def _fwd_gather(occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p, wp, cut
     return occ
 
 
-def _shift(x, p, dx, dy):
-    """x placed in the padded frame at offset (dx, dy), zeros elsewhere: the scatter of a lane's
-    sample grads, as one fused pointwise op rather than a strided in-place add per lane."""
-    return F.pad(x, (p + dx, p - dx, p + dy, p - dy))
-
-
 def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p,
                 wp, cut):
     """One soft gather's backward on flat frames, accumulated: grads of the centre planes (gzc,
@@ -125,6 +127,8 @@ def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir
     s_a = s_r = s_ia = s_ir = 0.0
 
     def scatter(g, dx, dy):
+        # g placed at the sample's texels, zeros elsewhere: one fused pointwise op rather than
+        # a strided in-place add per lane and side
         start = _start(p, wp, dx, dy)
         return F.pad(g, (start, ln - start - n))
 
