@@ -84,17 +84,22 @@ def _groups(cfg):
     return groups
 
 
-def _round_robin(fns, budget_s=6.0, rounds=5):
-    """Median seconds per function over interleaved rounds (warm-up done by the caller)."""
+def _round_robin(fns, budget_s=8.0, rounds=5, per_case_s=0.3):
+    """Median seconds per function over interleaved rounds (warm-up done by the caller). In
+    each round a fast function runs several times (about per_case_s in all), so that its
+    median does not rest on the two or three rounds that the slowest case leaves time for."""
     ts = {k: [] for k in fns}
+    reps = dict.fromkeys(fns, 1)
     t_end = time.perf_counter() + budget_s
     for i in range(rounds):
         if i >= 2 and time.perf_counter() > t_end:
             break
         for k, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            ts[k].append(time.perf_counter() - t0)
+            for _ in range(reps[k]):
+                t0 = time.perf_counter()
+                fn()
+                ts[k].append(time.perf_counter() - t0)
+            reps[k] = max(1, min(20, int(per_case_s / max(ts[k][-1], 1e-6))))
     return {k: statistics.median(v) for k, v in ts.items()}
 
 
@@ -114,13 +119,7 @@ def _torch_call(impl, mode, pas, w, h, q):
     t = TEMPERATURE if mode == "soft" else None
 
     def run():
-        if impl == "plain-ftz":
-            torch.set_flush_denormal(True)
-            try:
-                return plain()
-            finally:
-                torch.set_flush_denormal(False)
-        return plain() if impl == "plain" else fast()
+        return fast() if impl == "fast" else plain()
 
     def fast():
         return call(lambda zz, ps: hdt.hdao(zz, *ps, quality=q, kernel_scale=KS, temperature=t))
@@ -140,10 +139,17 @@ def _torch_call(impl, mode, pas, w, h, q):
     return run
 
 
-def worker_torch_time(cfg):
+def worker_torch_time(cfg, ftz=False):
+    """Times of the torch cases; with ftz, only the plain reference with subnormals flushed to
+    zero, in a process of its own: torch.set_flush_denormal reaches the worker threads only
+    when it is set before they start."""
+    if ftz:
+        import torch
+
+        torch.set_flush_denormal(True)
     for cases in _groups(cfg).values():
         runs, first = {}, {}
-        for case in cases:
+        for case in (c for c in cases if (c[0] == "plain-ftz") == ftz):
             runs[case] = _torch_call(*case)
             t0 = time.perf_counter()
             runs[case]()  # warm-up: compiles (torch.compile), touches the allocator
@@ -289,8 +295,10 @@ def collect(cfg):
     env = {"TORCHINDUCTOR_CACHE_DIR": cache}
     rows: dict[tuple, dict] = {}
     t0 = time.perf_counter()
-    for r in _worker(["--worker", "torch-time"] + (["--quick"] if cfg is QUICK else []), env):
-        rows[("torch", *r["case"])] = {"ms": r["ms"], "first_ms": r["first_ms"]}
+    quick = ["--quick"] if cfg is QUICK else []
+    for extra in ([], ["--ftz"]):
+        for r in _worker(["--worker", "torch-time", *extra, *quick], env):
+            rows[("torch", *r["case"])] = {"ms": r["ms"], "first_ms": r["first_ms"]}
     print(f"torch times: {time.perf_counter() - t0:.0f} s", flush=True)
     groups = sorted({(c[0], c[3], c[4]) for c in _cases(cfg) if c[0] != "plain-ftz"})
     for impl, w, h in groups:
@@ -397,10 +405,11 @@ def main(argv=None):
     ap.add_argument("--worker", choices=["torch-time", "torch-mem", "jax"], help=argparse.SUPPRESS)
     ap.add_argument("--impl", help=argparse.SUPPRESS)
     ap.add_argument("--size", help=argparse.SUPPRESS)
+    ap.add_argument("--ftz", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     cfg = QUICK if a.quick else FULL
     if a.worker == "torch-time":
-        return worker_torch_time(cfg)
+        return worker_torch_time(cfg, ftz=a.ftz)
     if a.worker == "torch-mem":
         w, h = (int(v) for v in a.size.split("x"))
         return worker_torch_mem(cfg, a.impl, w, h)
