@@ -99,15 +99,17 @@ def cutoff(ops, like) -> float:
     return ops.tiny(like) ** (1.0 / 3.0)
 
 
-def _denoms(ops, d, a, r, ia, ir, lim):
+def _denoms(ops, d, a, r, ia, ir, lim, grads=True):
     """One sample's e1 = exp(-(d - a) ia), e2 = exp(-(r - d) ir) and the soft test's
     denominators 1 + e1, 1 + e2 (its value is 1 / ((1 + e1)(1 + e2))). No exp leaves
     [cut, e / cut]: below cut it is exactly 0 (1 + e rounds to 1 anyway, and the derivative
     e / (1 + e) must vanish too); above 1 / cut the pair is dropped (`pair_value`)."""
     x1, x2 = (a - d) * ia, (d - r) * ir
     # lim + 1: a clamped e is e / cut, so the pair is dropped despite any rounding of exp
-    e1 = ops.where(x1 < -lim, 0.0, ops.exp(ops.clip(x1, -lim, lim + 1.0)))
-    e2 = ops.where(x2 < -lim, 0.0, ops.exp(ops.clip(x2, -lim, lim + 1.0)))
+    e1 = ops.exp(ops.clip(x1, -lim, lim + 1.0))
+    e2 = ops.exp(ops.clip(x2, -lim, lim + 1.0))
+    if grads:  # the value needs no select: 1 + cut already rounds to 1
+        e1, e2 = ops.where(x1 < -lim, 0.0, e1), ops.where(x2 < -lim, 0.0, e2)
     return e1, e2, 1.0 + e1, 1.0 + e2
 
 
@@ -126,8 +128,8 @@ def _pair_value(ops, p_a, p_b, cut):
 def pair_value(ops, dA, dB, a, r, ia, ir, cut):
     """The soft value of the twin pair with centre-minus-sample depths dA, dB."""
     lim = -math.log(cut)
-    _, _, d1a, d2a = _denoms(ops, dA, a, r, ia, ir, lim)
-    _, _, d1b, d2b = _denoms(ops, dB, a, r, ia, ir, lim)
+    _, _, d1a, d2a = _denoms(ops, dA, a, r, ia, ir, lim, grads=False)
+    _, _, d1b, d2b = _denoms(ops, dB, a, r, ia, ir, lim, grads=False)
     return _pair_value(ops, d1a * d2a, d1b * d2b, cut)
 
 
