@@ -255,7 +255,8 @@ def hdao_kernel(
     """HDAO AO of camera-Z `z` (..., H, W). Parameters are scalars/0-d arrays of z's dtype.
 
     gather_loop(ops, planes, rec, accept, reject, soft) may replace the plain Python loop over
-    gathers (JAX uses a checkpointed lax.scan); it must return the summed `gather_term`s.
+    gathers (JAX: a lax.scan with its own JVP; torch: a recomputing autograd Function); it must
+    return the summed `gather_term`s.
     """
     soft = None
     inv_ang = None
