@@ -133,6 +133,19 @@ def pair_value(ops, dA, dB, a, r, ia, ir, cut):
     return _pair_value(ops, d1a * d2a, d1b * d2b, cut)
 
 
+def _pair_terms(c, v, q, dA, dB, a, r, ia, ir):
+    """`pair_grads`' results from the pair's value v and its samples' q = 1 - s."""
+    q1a, q2a, q1b, q2b = q
+    cv = c * v
+    gA = cv * (q1a * ia - q2a * ir)
+    gB = cv * (q1b * ia - q2b * ir)
+    g_a = cv * (q1a + q1b)
+    g_r = cv * (q2a + q2b)
+    g_ia = cv * (q1a * (dA - a) + q1b * (dB - a))
+    g_ir = cv * (q2a * (r - dA) + q2b * (r - dB))
+    return v, gA, gB, g_a, g_r, g_ia, g_ir
+
+
 def pair_grads(ops, c, dA, dB, a, r, ia, ir, cut):
     """One soft twin pair's value and derivatives, for an upstream weight c.
 
@@ -149,14 +162,7 @@ def pair_grads(ops, c, dA, dB, a, r, ia, ir, cut):
     u, t = v * p_b, v * p_a  # 1 / P_A and 1 / P_B (0 with v): the per-sample sigmoids follow
     q1a, q2a = e1a * (u * d2a), e2a * (u * d1a)
     q1b, q2b = e1b * (t * d2b), e2b * (t * d1b)
-    cv = c * v
-    gA = cv * (q1a * ia - q2a * ir)
-    gB = cv * (q1b * ia - q2b * ir)
-    g_a = cv * (q1a + q1b)
-    g_r = cv * (q2a + q2b)
-    g_ia = cv * (q1a * (dA - a) + q1b * (dB - a))
-    g_ir = cv * (q2a * (r - dA) + q2b * (r - dB))
-    return v, gA, gB, g_a, g_r, g_ia, g_ir
+    return _pair_terms(c, v, (q1a, q2a, q1b, q2b), dA, dB, a, r, ia, ir)
 
 
 def pair_grads_sigmoid(ops, c, dA, dB, a, r, ia, ir):
@@ -167,14 +173,7 @@ def pair_grads_sigmoid(ops, c, dA, dB, a, r, ia, ir):
     s1b, s2b = ops.sigmoid((dB - a) * ia), ops.sigmoid((r - dB) * ir)
     v = (s1a * s2a) * (s1b * s2b)
     q1a, q2a, q1b, q2b = 1.0 - s1a, 1.0 - s2a, 1.0 - s1b, 1.0 - s2b
-    cv = c * v
-    gA = cv * (q1a * ia - q2a * ir)
-    gB = cv * (q1b * ia - q2b * ir)
-    g_a = cv * (q1a + q1b)
-    g_r = cv * (q2a + q2b)
-    g_ia = cv * (q1a * (dA - a) + q1b * (dB - a))
-    g_ir = cv * (q2a * (r - dA) + q2b * (r - dB))
-    return v, gA, gB, g_a, g_r, g_ia, g_ir
+    return _pair_terms(c, v, (q1a, q2a, q1b, q2b), dA, dB, a, r, ia, ir)
 
 
 def plain_gather_loop(ops, pl: Planes, rec: Recipe, accept, reject, soft):

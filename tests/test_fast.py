@@ -151,6 +151,35 @@ def test_torch_gradcheck_and_gradgradcheck(torch, monkeypatch):
     assert torch.autograd.gradgradcheck(f, (z, reject, accept))
 
 
+@pytest.mark.parametrize("t", [0.05, 1e-3])
+def test_torch_float32_closed_form_is_as_accurate_as_sigmoids(torch, monkeypatch, t):
+    """float32: the fast path's closed-form pair (no subnormals, terms below 2.3e-13 dropped)
+    is as close to float64 as the plain kernel's float32 sigmoids are, values and gradients,
+    on the same float32-rounded inputs. Steep temperatures put most samples far out on the
+    sigmoids' tails, where the dropping happens."""
+    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
+    out = {}
+    for key, f, dt in (("fast", _torch_fast, torch.float32), ("plain", _torch_plain, torch.float32),
+                       ("ref", _torch_plain, torch.float64)):
+        zt, nt, mt, ps = _torch_inputs(torch, True, True)
+
+        def rounded(x, dt=dt):
+            return x.float().to(dt).requires_grad_(True)
+
+        zt, nt, ps = rounded(zt), rounded(nt), [rounded(x) for x in ps]
+        ao = f(torch, 2, (1.0, 1.0), t, zt, nt, mt, ps)
+        grads = torch.autograd.grad(ao.sum(), [zt, nt, *ps])
+        out[key] = [ao.detach().double(), *(g.double() for g in grads)]
+    assert (out["ref"][0] < 1).sum() >= 10
+    assert float(out["ref"][1].abs().max()) > 1e-3  # the depth gradient is not vacuous
+    for i, (fast, plain, ref) in enumerate(zip(*out.values(), strict=True)):
+        # a gradient below 1e-6 is float32 noise (at T = 1e-3 d/d(accept) is ~1e-14)
+        scale = max(float(ref.abs().max()), 1e-6)
+        err_fast = float((fast - ref).abs().max()) / scale
+        err_plain = float((plain - ref).abs().max()) / scale
+        assert np.isfinite(err_fast) and err_fast <= 2 * err_plain + 1e-6, (i, err_fast, err_plain)
+
+
 def test_torch_compiled_path_matches(torch, monkeypatch):
     """The torch.compile'd per-gather functions give the eager functions' values and grads."""
     from hdao_diff.torch import _fused
