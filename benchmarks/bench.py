@@ -381,7 +381,8 @@ def targets(rows, lm, cfg):
         if be == "torch":
             ftz = ms(be, "plain-ftz", "soft", "forward") / fwd
             out.append(f"(for scale: over the plain reference with subnormals flushed to zero, "
-                       f"torch.set_flush_denormal(True): {ftz:.1f}x)")
+                       f"torch.set_flush_denormal(True), timed in a process of its own: "
+                       f"{ftz:.1f}x)")
         fb = ms(be, "fast", "soft", "forward+backward") / fwd
         out.append(line(f"{be} forward+backward / forward", f"{fb:.2f}", fb <= 3, "<= 3"))
         if be == "jax":

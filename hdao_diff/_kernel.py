@@ -93,8 +93,9 @@ def gather_term(ops, pl: Planes, rx, ry, weights, accept, reject, soft):
 
 def cutoff(ops, like) -> float:
     """Valley terms below this are dropped (set to exactly 0): the cube root of the smallest
-    normal number of like's dtype, so no product of up to three factors of the derivatives is
-    subnormal. (2.3e-13 in float32, far below its resolution of an AO sum; 6e-103 in float64.)
+    normal number of like's dtype, so the pair value v, the e's and q's are never subnormal, nor
+    are products of two of them (an upstream weight that is itself tiny can still make one).
+    (2.3e-13 in float32, far below its resolution of an AO sum; 2.8e-103 in float64.)
     The derivative of a dropped term, at most cutoff / temperature-width, is dropped with it."""
     return ops.tiny(like) ** (1.0 / 3.0)
 

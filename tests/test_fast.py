@@ -2,8 +2,10 @@
 
 torch: `hdao_diff.torch.hdao` (the recomputing autograd.Function of `_fused`, eager here and
 compiled in one test) against `_kernel.hdao_kernel` with the plain gather loop and autograd.
-JAX: the checkpointed `lax.scan` of `hdao_diff.jax.hdao` against the same kernel unrolled.
-float64, small images with sky, every optional input, hard and soft.
+JAX: `hdao_diff.jax.hdao` (the scan over gathers with its hand-written custom_jvp, `_gathers`)
+against the same kernel unrolled under plain autodiff.
+float64, small images with sky, every optional input, hard and soft; and one float32 check of
+the torch closed form against float32 sigmoids.
 """
 
 from __future__ import annotations

@@ -11,10 +11,10 @@ outside) folds the border back.
 Two things make it fast on a CPU (measured at 1024x768, quality 4, docs/benchmarks.md):
 - the soft pair is evaluated in closed form without subnormal numbers (`_kernel.pair_value`):
   the sigmoids of far-off samples underflow through the subnormal range, where every x86
-  operation takes a microcode assist; avoiding them made one compiled gather 3.9x faster;
+  operation takes a microcode assist; avoiding them took one compiled gather from 13 to 3.8 ms;
 - every operand of a compiled gather is a 1-D slice of a flat, padded plane (`_Frame`), so
   inductor runs each gather's backward as one fused loop instead of writing ~20 intermediate
-  planes to memory (forward+backward 3.3 -> 2.7x its forward).
+  planes to memory (forward+backward 4.1 -> 2.7x its forward).
 
 One gather is one function of symbolic offsets, compiled once by torch.compile (inductor) for
 every gather, quality and image size: the unrolled 20-gather graph fuses better but compiles in
