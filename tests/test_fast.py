@@ -115,6 +115,25 @@ def test_torch_values_and_reverse_mode(torch, monkeypatch, name, q, ks, normals,
 
 
 @pytest.mark.parametrize("name,q,ks,normals,mask,t", CASES[:2], ids=IDS[:2])
+def test_torch_depth_only_backward(torch, monkeypatch, name, q, ks, normals, mask, t):
+    """Parameters that need no gradient (e.g. the module's buffers): the backward leaves their
+    terms out, and the depth and normal gradients are unchanged."""
+    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
+    results = []
+    for f in (_torch_fast, _torch_plain):
+        zt, nt, mt, ps = _torch_inputs(torch, normals, mask)
+        leaves = [zt, *([nt] if nt is not None else [])]
+        for x in leaves:
+            x.requires_grad_(True)
+        ao = f(torch, q, ks, t, zt, nt, mt, ps)
+        weight = torch.linspace(0.5, 1.5, ao.numel(), dtype=ao.dtype).reshape(ao.shape)
+        results.append(torch.autograd.grad((ao * weight).sum(), leaves))
+    assert results[1][0].abs().max() > 0
+    for i, (gf, gp) in enumerate(zip(*results, strict=True)):
+        _close(gf, gp, f"{name}: gradient of input {i}")
+
+
+@pytest.mark.parametrize("name,q,ks,normals,mask,t", CASES[:2], ids=IDS[:2])
 def test_torch_forward_mode(torch, monkeypatch, name, q, ks, normals, mask, t):
     monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
     zt, nt, mt, ps = _torch_inputs(torch, normals, mask)

@@ -99,6 +99,7 @@ def test_torch_gradcheck(config):
     _assert_informative(f, args)
     # the full Jacobian (slow mode) for one configuration, random projections for the rest
     fast = config != "plain_q2"
+    torch.manual_seed(0)  # the projections: the same whichever tests ran before in this worker
     assert torch.autograd.gradcheck(f, args, fast_mode=fast, atol=1e-6, rtol=1e-5)
 
 
@@ -106,7 +107,12 @@ def test_torch_gradcheck(config):
 @pytest.mark.parametrize("config", list(CONFIGS))
 def test_torch_gradgradcheck(config):
     f, args = _torch_fn(*CONFIGS[config])
-    assert torch.autograd.gradgradcheck(f, args, fast_mode=True, atol=1e-6, rtol=1e-5)
+    # fast mode projects on random vectors: seeded, so the outcome does not depend on which
+    # tests ran before in this worker. rtol 5e-5: finite differences of the steep soft tests'
+    # first derivatives are off by up to ~1.5e-5 on some projections (a wrong second
+    # derivative is off by O(1)).
+    torch.manual_seed(0)
+    assert torch.autograd.gradgradcheck(f, args, fast_mode=True, atol=1e-6, rtol=5e-5)
 
 
 def _jax_fn(hdj, quality, with_n, with_m):

@@ -121,7 +121,8 @@ def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir
                 wp, cut):
     """One soft gather's backward on flat frames, accumulated: grads of the centre planes (gzc,
     gznc), of the sample frames (gzp, gznp: the scatter to each sample's texel, as one padded
-    view per lane and side) and of the parameters a, r, ia, ir (acc, summed here)."""
+    view per lane and side) and of the parameters a, r, ia, ir (acc, summed here; None when
+    no parameter needs a gradient, and then their terms are not computed)."""
     rx, ry = bx - _BIAS, by - _BIAS
     n, ln = zc.shape[-1], zp.shape[-1]
     s_a = s_r = s_ia = s_ir = 0.0
@@ -143,7 +144,8 @@ def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir
             outs[k][0] = outs[k][0] + (gA + gB)
             outs[k][1] = outs[k][1] - scatter(gA, *oa) - scatter(gB, *ob)
             s_a, s_r, s_ia, s_ir = s_a + g_a, s_r + g_r, s_ia + g_ia, s_ir + g_ir
-    acc = acc + torch.stack([-ia * s_a.sum(-1), ir * s_r.sum(-1), s_ia.sum(-1), s_ir.sum(-1)])
+    if acc is not None:
+        acc = acc + torch.stack([-ia * s_a.sum(-1), ir * s_r.sum(-1), s_ia.sum(-1), s_ir.sum(-1)])
     (gzc, gzp), (gznc, gznp) = outs
     return gzc, gznc, acc, gzp, gznp
 
@@ -268,8 +270,10 @@ class _Gathers(torch.autograd.Function):
         fr, planes = _flat_inputs(rec, zc, zp, fp, znc, znp)
         zc_d, zp_e, _, znc_d, znp_e = planes
         nrm = znp is not None
+        need = ctx.needs_input_grad[1:]
+        par = any(need[5:])  # a, r, ia, ir: else a depth-only backward, without their terms
         st = [torch.zeros_like(zc_d), torch.zeros_like(znc_d) if nrm else None,
-              torch.zeros((4, *zc.shape[:-2]), dtype=zc.dtype, device=zc.device),
+              torch.zeros((4, *zc.shape[:-2]), dtype=zc.dtype, device=zc.device) if par else None,
               torch.zeros_like(zp_e), torch.zeros_like(znp_e) if nrm else None]
         wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
         impl = _impl("bwd", _bwd_gather, zc)
@@ -282,8 +286,8 @@ class _Gathers(torch.autograd.Function):
         g_zc, g_zp = fr.image(g_zc), fr.padded(g_zp)
         if nrm:
             g_znc, g_znp = fr.image(g_znc), fr.padded(g_znp)
-        grads = [g_zc, g_zp, None, g_znc, g_znp, *acc.reshape(4, -1).sum(-1).unbind()]
-        need = ctx.needs_input_grad[1:]
+        sums = acc.reshape(4, -1).sum(-1).unbind() if par else (None,) * 4
+        grads = [g_zc, g_zp, None, g_znc, g_znp, *sums]
         return (None, *[gr if n else None for gr, n in zip(grads, need, strict=True)])
 
 
