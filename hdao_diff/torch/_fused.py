@@ -46,10 +46,6 @@ COMPILE_MIN_PIXELS = 128 * 128
 _BIAS = 1 << 12
 
 
-def _win(x, p, dx, dy, h, w):
-    return x[..., p + dy : p + dy + h, p + dx : p + dx + w]
-
-
 class _Frame:
     """Flat views for the compiled gathers: every operand is a 1-D slice of a contiguous array.
 
@@ -220,15 +216,15 @@ def _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp, tpa
     ta, tr, tia, tir = (tg(x) for x in tpar)
     for i, (lx, ly) in enumerate(LANES):
         oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
-        c = (_win(fp, p, *oa, h, w) * _win(fp, p, *ob, h, w)) * wts[i]
+        c = (_ops.window(fp, p, *oa, h, w) * _ops.window(fp, p, *ob, h, w)) * wts[i]
         paths = [(zc, zp, tzc, tzp)]
         if znp is not None:
             paths.append((znc, znp, tznc, tznp))
         for cen, img, tc, ti in paths:
-            dA, dB = cen - _win(img, p, *oa, h, w), cen - _win(img, p, *ob, h, w)
+            dA, dB = cen - _ops.window(img, p, *oa, h, w), cen - _ops.window(img, p, *ob, h, w)
             _, gA, gB, g_a, g_r, g_ia, g_ir = _kernel.pair_grads(_ops, c, dA, dB, a, r, ia, ir, cut)
-            tA = tg(tc) - (0.0 if ti is None else _win(ti, p, *oa, h, w))
-            tB = tg(tc) - (0.0 if ti is None else _win(ti, p, *ob, h, w))
+            tA = tg(tc) - (0.0 if ti is None else _ops.window(ti, p, *oa, h, w))
+            tB = tg(tc) - (0.0 if ti is None else _ops.window(ti, p, *ob, h, w))
             t = t + gA * tA + gB * tB + g_a * (-ia * ta) + g_r * (ir * tr) + g_ia * tia + g_ir * tir
     return t
 
