@@ -1,0 +1,82 @@
+// The native HDAO kernel's C interface: forward, JVP (k tangents) and VJP of the whole operator
+// after depth preparation, over raw pointers. No framework headers; the torch binding calls it
+// through ctypes, the JAX binding through XLA FFI handlers compiled into the same library.
+//
+// Layout: images are row-major (H, W); normals (3, H, W); a batch is a leading dim whose stride
+// (in elements) is given per operand, 0 meaning "shared by every batch item" (vmap of some
+// operands only, without copies). Outputs are always dense and fully batched.
+//
+// Parameters per batch item: HDAO_NPARAM values in this order (the Python PARAM_NAMES order,
+// then the temperature, ignored in hard mode).
+#pragma once
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+enum { HDAO_REJECT = 0, HDAO_ACCEPT = 1, HDAO_INTENSITY = 2, HDAO_NORMAL_SCALE = 3,
+       HDAO_ACCEPT_ANGLE = 4, HDAO_TEMPERATURE = 5, HDAO_NPARAM = 6 };
+
+typedef struct {
+  int32_t h, w;
+  int32_t n_gathers;            // G
+  const int32_t* offsets;       // (G, 2): rounded quad top-left (rx, ry) per gather
+  const double* weights;        // (G, 4): lane weights, lanes in LANES order
+  const int32_t* lanes;         // (4, 2): lane offsets (lx, ly)
+  const int32_t* normal_pairs;  // (4, 2): normal-test pair offsets (mirror at -(o + (1, 1)))
+  double norm;                  // k * total: 2 * total without normals, 3 * total with
+  double accept_floor;          // soft: t_accept = T * max(accept, accept_floor * reject)
+  double angle_floor;           // soft: t_angle = T * max(1 - accept_angle, angle_floor)
+  double gate_centre;           // soft normal gate centre
+  int32_t has_normals;          // 0/1
+  int32_t has_mask;             // 0/1
+  int32_t soft;                 // 0: hard (exact shader), 1: soft (temperature in params)
+  int32_t n_threads;            // <= 0: the pool's default (HDAO_NUM_THREADS or the cores)
+} hdao_config;
+
+// Batch strides, in elements, of every input operand (0 = shared across the batch).
+typedef struct {
+  int64_t z, normals, mask, params;
+} hdao_strides;
+
+// Status: 0 ok; nonzero an error whose message hdao_last_error() returns (thread-local).
+const char* hdao_last_error(void);
+int32_t hdao_default_threads(void);
+// Which SIMD code path runs ("avx512", "avx2" or "baseline").
+const char* hdao_isa(void);
+
+// ao (B, H, W). normals / mask (uint8, nonzero = HDAO applies) may be NULL when absent.
+int32_t hdao_forward_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
+                         const float* normals, const uint8_t* mask, const float* params,
+                         float* ao);
+int32_t hdao_forward_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
+                         const double* normals, const uint8_t* mask, const double* params,
+                         double* ao);
+
+// Forward plus k tangents in one pass. Tangent inputs are (B, K, ...) with their own batch
+// strides in ts (0 = shared); a NULL tangent pointer means that input's tangents are zero.
+// t_params is (B, K, HDAO_NPARAM) (temperature tangent ignored). Outputs ao (B, H, W) (may be
+// NULL) and t_ao (B, K, H, W).
+int32_t hdao_jvp_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
+                     const float* normals, const uint8_t* mask, const float* params, int32_t k,
+                     hdao_strides ts, const float* t_z, const float* t_normals,
+                     const float* t_params, float* ao, float* t_ao);
+int32_t hdao_jvp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
+                     const double* normals, const uint8_t* mask, const double* params, int32_t k,
+                     hdao_strides ts, const double* t_z, const double* t_normals,
+                     const double* t_params, double* ao, double* t_ao);
+
+// VJP of ao for the cotangent g (B, H, W, dense): g_z (B, H, W), g_normals (B, 3, H, W) and
+// g_params (B, HDAO_NPARAM) (temperature entry 0); any output pointer may be NULL (not needed).
+// Recomputes per pixel; bit-identical at any thread count.
+int32_t hdao_vjp_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
+                     const float* normals, const uint8_t* mask, const float* params,
+                     const float* g, float* g_z, float* g_normals, float* g_params);
+int32_t hdao_vjp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
+                     const double* normals, const uint8_t* mask, const double* params,
+                     const double* g, double* g_z, double* g_normals, double* g_params);
+
+#ifdef __cplusplus
+}
+#endif
