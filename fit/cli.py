@@ -1,24 +1,104 @@
 """Command-line entry points: ``hdao-render`` (:func:`render_main`) renders ground truth,
-``hdao-fit`` (:func:`fit_main`) fits HDAO to it."""
+``hdao-fit`` (:func:`fit_main`) fits HDAO to it.
+
+Exit codes, the same for both: 0 done; 2 a usage error (an unknown option, or a value argparse
+rejects: a count below its minimum, a malformed resolution); 1 a failure once the arguments
+parsed (a missing or unreadable input file, an unknown scene, a failed render or fit, a Ray
+cluster that cannot be reached); 130 interrupted. Each error is one line on stderr.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
-__all__ = ["fit_main", "render_main", "save_preview"]
+__all__ = ["fit_main", "render_main"]
+
+
+USAGE_ERROR = 2
+FAILURE = 1
+INTERRUPTED = 130
 
 
 class _OneLineParser(argparse.ArgumentParser):
-    """argparse that reports a bad argument as one line on stderr (exit code 2)."""
+    """argparse that reports a bad argument as one line on stderr (exit code 2), with
+    ``--version``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
 
     def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+        self.exit(USAGE_ERROR, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("hdao-diff")
+    except PackageNotFoundError:  # a source checkout that is not installed
+        from hdao_diff import __version__
+
+        return __version__
+
+
+def _int_at_least(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    from ._render_args import parse_resolution
+
+    try:
+        return parse_resolution(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _run(prog: str, work, *args) -> int:
+    """Run ``work(*args)``: a failure is one line on stderr and exit code 1, Ctrl-C 130."""
+    from hdao_diff import HDAOError
+
+    from .buffers import BufferError
+    from .exr import EXRError
+    from .scenes import SceneError
+
+    try:
+        work(*args)
+    except (HDAOError, SceneError, EXRError, BufferError, ValueError, OSError,
+            RuntimeError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return FAILURE
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return INTERRUPTED
+    return 0
 
 
 def _render_parser() -> argparse.ArgumentParser:
@@ -41,31 +121,33 @@ def _render_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--resolution",
+        type=_resolution,
         default="256",
         metavar="W[xH]",
         help="image size in pixels, e.g. 256 (square) or 320x240 (default: 256)",
     )
     p.add_argument(
         "--spp",
-        type=int,
+        type=_int_at_least(1),
         default=256,
         metavar="N",
         help="AO rays per pixel; the AO noise std falls like 1/sqrt(N) (default: 256)",
     )
     p.add_argument(
         "--radius",
-        type=float,
+        type=_positive_float,
         default=None,
         metavar="R",
         help="world-space AO radius: occluders further than R along a ray do not count "
         "(default: the scene's own, e.g. 0.5 m for crevices)",
     )
     p.add_argument(
-        "--seed", type=int, default=0, metavar="S", help="random seed of the AO rays (default: 0)"
+        "--seed", type=_int_at_least(0), default=0, metavar="S",
+        help="random seed of the AO rays (default: 0)",
     )
     p.add_argument(
         "--views",
-        type=int,
+        type=_int_at_least(1),
         default=1,
         metavar="K",
         help="render the scene's first K views; with K=1 the file is <scene>.exr, otherwise "
@@ -79,66 +161,12 @@ def _render_parser() -> argparse.ArgumentParser:
     return p
 
 
-def save_preview(gbuffer, path: str | os.PathLike[str], title: str = "") -> None:
-    """PNG with AO and camera Z side by side (plus normals / mask / MSAA spread if present)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from .exr import atomic_path
-
-    panels = [("AO", gbuffer.ao, "gray", (0.0, 1.0))]
-    z = np.where(np.isfinite(gbuffer.z), gbuffer.z, np.nan)
-    finite = z[np.isfinite(z)]
-    zlim = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    panels.append(("camera Z (sky blank)", z, "viridis", zlim))
-    if gbuffer.normals is not None:
-        panels.append(("normals (camera space)", np.moveaxis(gbuffer.normals, 0, -1), None, None))
-    if gbuffer.mask is not None:
-        panels.append(("mask (1 = HDAO applies)", gbuffer.mask, "gray", (0.0, 1.0)))
-    if gbuffer.msaa is not None:
-        ms = gbuffer.msaa
-        fin = np.isfinite(ms)
-        spread = np.where(fin, ms, -np.inf).max(0) - np.where(fin, ms, np.inf).min(0)
-        full = fin.all(0)
-        top = float(spread[full].max()) if full.any() else 1.0
-        # pixels where only some samples hit show at the top of the scale
-        spread = np.where(full, spread, np.where(fin.any(0), top, 0.0))
-        panels.append(("MSAA Z spread (max - min)", spread, "magma", None))
-    h, w = gbuffer.z.shape
-    fig = Figure(figsize=(4.2 * len(panels), 4.2 * h / w + 0.6), dpi=100)
-    FigureCanvasAgg(fig)
-    for k, (name, img, cmap, lim) in enumerate(panels):
-        ax = fig.add_subplot(1, len(panels), k + 1)
-        if cmap is None:  # normals: map [-1, 1] to [0, 1] (RGB = x right, y up, -z towards viewer)
-            rgb = np.clip(img * np.array([0.5, 0.5, -0.5]) + 0.5, 0.0, 1.0)
-            ax.imshow(np.where(np.isfinite(z)[..., None], rgb, 1.0), interpolation="nearest")
-        else:
-            kwargs = {} if lim is None else {"vmin": lim[0], "vmax": lim[1]}
-            im = ax.imshow(img, cmap=cmap, interpolation="nearest", **kwargs)
-            fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
-        ax.set_title(name, fontsize=9)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    with atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, format="png")
-
-
 def _render(args: argparse.Namespace) -> int:
     from . import groundtruth
+    from .report import save_preview
     from .scenes import get_scene
 
-    resolution = groundtruth.parse_resolution(args.resolution)
-    if args.spp < 1:
-        raise ValueError(f"--spp must be >= 1, got {args.spp}")
-    if args.seed < 0:
-        raise ValueError(f"--seed must be >= 0, got {args.seed}")
-    if args.radius is not None and not (math.isfinite(args.radius) and args.radius > 0):
-        raise ValueError(f"--radius must be finite and > 0, got {args.radius}")
-    if args.views < 1:
-        raise ValueError(f"--views must be >= 1, got {args.views}")
+    resolution = args.resolution
     scene = get_scene(args.scene, views=args.views)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise ValueError(f"--out {args.out} exists and is not a directory")
@@ -174,22 +202,13 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def render_main(argv: Sequence[str] | None = None) -> int:
-    """``hdao-render``: parse ``argv`` (default ``sys.argv[1:]``), render, return 0.
+    """``hdao-render``: parse ``argv`` (default ``sys.argv[1:]``), render; the exit code.
 
-    Bad input ends the process with one line on stderr and exit code 2.
+    A usage error exits (``SystemExit``) with code 2; a failure returns 1 (see the module
+    docstring), each with one line on stderr.
     """
-    parser = _render_parser()
-    args = parser.parse_args(argv)
-    from .exr import EXRError
-    from .scenes import SceneError
-
-    try:
-        return _render(args)
-    except (ValueError, SceneError, EXRError, OSError) as exc:
-        parser.exit(2, f"hdao-render: error: {exc}\n")
-    except KeyboardInterrupt:
-        parser.exit(130, "hdao-render: interrupted\n")
-    return 1  # pragma: no cover - parser.exit does not return
+    args = _render_parser().parse_args(argv)
+    return _run("hdao-render", _render, args)
 
 
 # ------------------------------------------------------------------------------ hdao-fit
@@ -236,13 +255,15 @@ def fit_parser() -> argparse.ArgumentParser:
     s.add_argument("--per-scene", action="store_true",
                    help="one parameter set per --scene, written to OUT/<scene>/ plus "
                    "OUT/summary.md; scenes of equal shapes are solved together with jax.vmap")
-    s.add_argument("--views", type=int, default=None,
+    s.add_argument("--views", type=_int_at_least(1), default=None,
                    help="how many views of each scene to fit together (default: all)")
-    s.add_argument("--resolution", default=f"{DEFAULT_RESOLUTION[0]}x{DEFAULT_RESOLUTION[1]}",
+    s.add_argument("--resolution", type=_resolution,
+                   default=f"{DEFAULT_RESOLUTION[0]}x{DEFAULT_RESOLUTION[1]}",
                    metavar="W[xH]", help="fitting resolution (default %(default)s)")
-    s.add_argument("--spp", type=int, default=DEFAULT_SPP,
+    s.add_argument("--spp", type=_int_at_least(1), default=DEFAULT_SPP,
                    help="ground-truth AO rays per pixel (default %(default)s)")
-    s.add_argument("--seed", type=int, default=0, help="ground-truth random seed (default 0)")
+    s.add_argument("--seed", type=_int_at_least(0), default=0,
+                   help="ground-truth random seed (default 0)")
     s.add_argument("--cache", default="out/cache",
                    help="ground-truth cache directory (default %(default)s)")
     s.add_argument("--weighting", choices=("uniform", "inverse_variance"), default="uniform",
@@ -291,28 +312,29 @@ def fit_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _persistent_jax_cache(path: str) -> None:
+@contextlib.contextmanager
+def _persistent_jax_cache(path: str) -> Iterator[None]:
     """Keep XLA's compiled solves between runs: most of a small fit is compilation, so a
-    repeated `hdao-fit` (or `make demo`) is quick once it has run."""
+    repeated `hdao-fit` (or `make demo`) is quick once it has run. The process's own settings
+    come back on exit, so an in-process caller (a test, a notebook) keeps its own."""
     import jax
+    from jax.experimental.compilation_cache import compilation_cache
 
-    jax.config.update("jax_compilation_cache_dir", os.path.abspath(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    saved = {k: getattr(jax.config, k) for k in keys}
+    jax.config.update(keys[0], os.path.abspath(path))
+    jax.config.update(keys[1], 1.0)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            jax.config.update(k, v)
+        compilation_cache.reset_cache()  # the cache object opened on this run's folder
 
 
-def fit_main(argv: Sequence[str] | None = None) -> int:
-    """`hdao-fit`. Bad input or a failed fit: one line on stderr, a non-zero exit code, and no
-    output file half-written (every output is written atomically, after the fit)."""
-    parser = fit_parser()
-    args = parser.parse_args(argv)
-    _persistent_jax_cache(os.path.join(args.cache, "jax"))
-    from hdao_diff import HDAOError
-
+def _fit(args: argparse.Namespace) -> None:
     from .app import run_fit, run_fit_buffers
-    from .buffers import BufferError
-    from .exr import EXRError
-    from .groundtruth import parse_resolution
-    from .scenes import DEFAULT_SCENE, SceneError
+    from .scenes import DEFAULT_SCENE
 
     common = dict(
         quality=args.quality,
@@ -322,38 +344,39 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
         out=args.out,
         progress=False if args.no_progress else None,
     )
-    try:
-        if args.depth or args.reference:
-            if args.scene or args.per_scene:
-                raise ValueError("--depth/--reference fit own buffers: drop --scene/--per-scene")
-            channels = {k: getattr(args, k) for k in (
-                "depth_channel", "reference_channel", "normals_channels", "mask_channel")
-                if getattr(args, k)}
-            run_fit_buffers(
-                args.depth or [], args.reference or [], normals=args.normals, mask=args.mask,
-                depth_kind=args.depth_kind, near=args.near, far=args.far, radius=args.radius,
-                fov=args.fov, channels=channels, **common,
-            )
-        else:
-            if args.per_scene and not args.scene:
-                raise ValueError("--per-scene needs one or more --scene")
-            run_fit(
-                args.scene or [DEFAULT_SCENE],
-                resolution=parse_resolution(args.resolution),
-                spp=args.spp,
-                radius=args.radius,
-                seed=args.seed,
-                views=args.views,
-                per_scene=args.per_scene,
-                weighting=args.weighting,
-                cache=args.cache,
-                **common,
-            )
-    except (HDAOError, SceneError, EXRError, BufferError, ValueError, OSError,
-            RuntimeError) as exc:
-        print(f"hdao-fit: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("hdao-fit: interrupted", file=sys.stderr)
-        return 130
-    return 0
+    if args.depth or args.reference:
+        channels = {k: getattr(args, k) for k in (
+            "depth_channel", "reference_channel", "normals_channels", "mask_channel")
+            if getattr(args, k)}
+        run_fit_buffers(
+            args.depth or [], args.reference or [], normals=args.normals, mask=args.mask,
+            depth_kind=args.depth_kind, near=args.near, far=args.far, radius=args.radius,
+            fov=args.fov, channels=channels, **common,
+        )
+    else:
+        run_fit(
+            args.scene or [DEFAULT_SCENE],
+            resolution=args.resolution,
+            spp=args.spp,
+            radius=args.radius,
+            seed=args.seed,
+            views=args.views,
+            per_scene=args.per_scene,
+            weighting=args.weighting,
+            cache=args.cache,
+            **common,
+        )
+
+
+def fit_main(argv: Sequence[str] | None = None) -> int:
+    """`hdao-fit`: parse ``argv``, fit; the exit code (see the module docstring). A usage error
+    exits with code 2; a failure returns 1, with one line on stderr and no output file
+    half-written (every output is written atomically, after the fit)."""
+    parser = fit_parser()
+    args = parser.parse_args(argv)
+    if (args.depth or args.reference) and (args.scene or args.per_scene):
+        parser.error("--depth/--reference fit own buffers: drop --scene/--per-scene")
+    if args.per_scene and not args.scene:
+        parser.error("--per-scene needs one or more --scene")
+    with _persistent_jax_cache(os.path.join(args.cache, "jax")):
+        return _run("hdao-fit", _fit, args)

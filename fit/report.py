@@ -1,4 +1,4 @@
-"""Reports of a fit: error metrics, the printed comparison table, and report.png."""
+"""Reports: a fit's error metrics, printed comparison table and report.png; a render's preview."""
 
 from __future__ import annotations
 
@@ -106,3 +106,47 @@ def atomic_savefig(fig: Any, path: str | os.PathLike[str], dpi: int = 100) -> No
 
     with atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
+
+
+def save_preview(gbuffer, path: str | os.PathLike[str], title: str = "") -> None:
+    """PNG with AO and camera Z side by side (plus normals / mask / MSAA spread if present)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    panels = [("AO", gbuffer.ao, "gray", (0.0, 1.0))]
+    z = np.where(np.isfinite(gbuffer.z), gbuffer.z, np.nan)
+    finite = z[np.isfinite(z)]
+    zlim = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    panels.append(("camera Z (sky blank)", z, "viridis", zlim))
+    if gbuffer.normals is not None:
+        panels.append(("normals (camera space)", np.moveaxis(gbuffer.normals, 0, -1), None, None))
+    if gbuffer.mask is not None:
+        panels.append(("mask (1 = HDAO applies)", gbuffer.mask, "gray", (0.0, 1.0)))
+    if gbuffer.msaa is not None:
+        ms = gbuffer.msaa
+        fin = np.isfinite(ms)
+        spread = np.where(fin, ms, -np.inf).max(0) - np.where(fin, ms, np.inf).min(0)
+        full = fin.all(0)
+        top = float(spread[full].max()) if full.any() else 1.0
+        # pixels where only some samples hit show at the top of the scale
+        spread = np.where(full, spread, np.where(fin.any(0), top, 0.0))
+        panels.append(("MSAA Z spread (max - min)", spread, "magma", None))
+    h, w = gbuffer.z.shape
+    fig = Figure(figsize=(4.2 * len(panels), 4.2 * h / w + 0.6), dpi=100)
+    FigureCanvasAgg(fig)
+    for k, (name, img, cmap, lim) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), k + 1)
+        if cmap is None:  # normals: map [-1, 1] to [0, 1] (RGB = x right, y up, -z towards viewer)
+            rgb = np.clip(img * np.array([0.5, 0.5, -0.5]) + 0.5, 0.0, 1.0)
+            ax.imshow(np.where(np.isfinite(z)[..., None], rgb, 1.0), interpolation="nearest")
+        else:
+            kwargs = {} if lim is None else {"vmin": lim[0], "vmax": lim[1]}
+            im = ax.imshow(img, cmap=cmap, interpolation="nearest", **kwargs)
+            fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+        ax.set_title(name, fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    atomic_savefig(fig, path)

@@ -4,6 +4,8 @@ errors (torch.compile leaves them unchecked, documented in hdao_diff/torch/_ops.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -272,3 +274,88 @@ def test_jit_runtime_errors(fn, name, good, bad, jit):
     expected = Exception if jit == "jax.jit" else eqx.EquinoxRuntimeError
     with pytest.raises(expected, match=f"{name}[:,]"):
         jax.block_until_ready(jitted(**{k: jnp.asarray(v, jnp.float32) for k, v in args.items()}))
+
+
+# ----------------------------------------------------------------------------------- the CLIs
+# One convention for hdao-render and hdao-fit (fit.cli): usage errors exit 2 (argparse), failures
+# return 1 (a missing or unreadable input file included), each with one line on stderr.
+CLI_USAGE = [
+    ("render", ["--spp", "0"]),
+    ("render", ["--spp", "many"]),
+    ("render", ["--resolution", "12y8"]),
+    ("render", ["--radius", "-1"]),
+    ("render", ["--no-such-option"]),
+    ("fit", ["--views", "0"]),
+    ("fit", ["--resolution", "0"]),
+    ("fit", ["--per-scene"]),
+    ("fit", ["--depth", "d.exr", "--reference", "r.exr", "--scene", "crevices"]),
+]
+
+
+def _cli(which):
+    from fit.cli import fit_main, render_main
+
+    return {"render": render_main, "fit": fit_main}[which]
+
+
+@pytest.mark.parametrize("which,argv", CLI_USAGE, ids=[" ".join(c[1]) for c in CLI_USAGE])
+def test_cli_usage_error_exits_2_with_one_line(which, argv, tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        _cli(which)([*argv, "--out", str(tmp_path / "o")])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0], err
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_missing_input_file_returns_1_with_one_line(tmp_path, capsys):
+    missing = str(tmp_path / "missing.xml")
+    assert _cli("render")(["--scene", missing, "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("hdao-render: error:") and "missing.xml" in err[0]
+    rc = _cli("fit")(["--depth", str(tmp_path / "d.exr"), "--reference",
+                      str(tmp_path / "r.exr"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and err[0].startswith("hdao-fit: error:")
+    assert "d.exr" in err[0]
+    unreadable = tmp_path / "junk.exr"
+    unreadable.write_bytes(b"not an exr")
+    rc = _cli("fit")(["--depth", str(unreadable), "--reference", str(unreadable),
+                      "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and "junk.exr" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("which,prog", [("render", "hdao-render"), ("fit", "hdao-fit")])
+def test_cli_version(which, prog, capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as info:
+        _cli(which)(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"{prog} {version('hdao-diff')}"
+
+
+def test_fit_main_restores_the_jax_compilation_cache_settings(tmp_path, capsys):
+    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    before = {k: getattr(jax.config, k) for k in keys}
+    seen = {}
+
+    from fit import cli
+
+    real = cli._fit
+
+    def record(args):  # the settings while the fit runs, then the real (failing) fit
+        seen.update({k: getattr(jax.config, k) for k in keys})
+        return real(args)
+
+    cli._fit = record
+    try:
+        rc = cli.fit_main(["--depth", str(tmp_path / "d.exr"), "--reference",
+                           str(tmp_path / "r.exr"), "--cache", str(tmp_path / "c")])
+    finally:
+        cli._fit = real
+    assert rc == 1
+    assert seen["jax_compilation_cache_dir"] == os.path.abspath(tmp_path / "c" / "jax")
+    assert {k: getattr(jax.config, k) for k in keys} == before

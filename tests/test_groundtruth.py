@@ -288,7 +288,9 @@ def test_seeded_and_independent_of_chunking(monkeypatch):
     c = gt.render(WALL, 0, (16, 16), spp=32, seed=6)
     np.testing.assert_array_equal(a.ao, b.ao)
     assert not np.array_equal(a.ao, c.ao)
-    monkeypatch.setattr(gt, "RAY_CHUNK", 100)  # many small chunks, a partial last one
+    from fit import _render
+
+    monkeypatch.setattr(_render, "RAY_CHUNK", 100)  # many small chunks, a partial last one
     d = gt.render(WALL, 0, (16, 16), spp=32, seed=5)
     np.testing.assert_array_equal(a.ao, d.ao)
     np.testing.assert_array_equal(a.z, d.z)
@@ -522,25 +524,14 @@ def test_cli_writes_exr_sidecar_and_preview(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "argv",
-    [
-        ["--scene", "no-such-scene"],
-        ["--resolution", "12y8"],
-        ["--spp", "0"],
-        ["--radius", "-1"],
-        ["--views", "7"],
-        ["--scene", "missing.xml"],
-        ["--spp", "many"],
-    ],
+    "argv", [["--scene", "no-such-scene"], ["--views", "7"], ["--scene", "missing.xml"]]
 )
-def test_cli_bad_input_is_one_line_and_nonzero(argv, tmp_path, capsys):
+def test_cli_failure_is_one_line_and_exit_code_1(argv, tmp_path, capsys):
     from fit.cli import render_main
 
-    with pytest.raises(SystemExit) as info:
-        render_main([*argv, "--out", str(tmp_path)])
-    assert info.value.code != 0
+    assert render_main([*argv, "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "error" in err
+    assert len(err.splitlines()) == 1 and err.startswith("hdao-render: error:")
 
 
 def test_cli_help_explains_every_option(capsys):

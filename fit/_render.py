@@ -1,0 +1,224 @@
+"""The renderer: one view's G-buffer and ray-traced AO at pixel centres (:func:`render`).
+
+A primary pass traces camera rays in chunks (the depth scene, and the AO scene where the scene
+splits them) for Z, validity, mask, normals and the AO origins, plus one pass per MSAA sample;
+the AO pass then traces ``spp`` cosine-weighted shadow rays per valid pixel. Rays go in
+batches of :data:`RAY_CHUNK`; the random numbers do not depend on the batching.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hdao_diff._pattern import MSAA_POSITIONS
+
+from . import _mitsuba
+from ._cache import sidecar_inputs
+from ._gbuffer import GBuffer
+from ._render_args import check_int, check_radius, parse_resolution
+from ._sampling import cosine_directions, pixel_positions, stream, uniforms, unit
+from ._tracer import Tracer, mitsuba_scenes, sensor
+from .scenes import Scene, SceneError
+
+__all__ = ["RAY_CHUNK", "render"]
+
+#: Rays per traced batch (bounds memory: about 100 bytes per ray in flight).
+RAY_CHUNK = 1 << 21
+
+_RAY_EPS = 2.0**-24 * 1500.0  # Mitsuba's float32 RayEpsilon, scaled by the hit's magnitude
+
+
+@contextlib.contextmanager
+def _progress(total: int, enabled: bool | None, desc: str) -> Iterator[Callable[[int], None]]:
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=total,
+        disable=(None if enabled is None else not enabled),
+        desc=desc,
+        unit="chunk",
+        leave=False,
+    )
+    try:
+        yield bar.update
+    finally:
+        bar.close()
+
+
+@dataclass
+class _Frame:
+    """Per-pixel buffers of one render, flat (N,) or (k, N); filled by the two passes."""
+
+    z: np.ndarray
+    valid: np.ndarray
+    ao: np.ndarray
+    ao_var: np.ndarray
+    normals: np.ndarray | None
+    mask: np.ndarray | None
+    msaa: np.ndarray | None
+    origin: np.ndarray  # AO ray origins, geometric and shading normals
+    geo_n: np.ndarray
+    shade_n: np.ndarray
+
+    @classmethod
+    def empty(cls, scene: Scene, n_pix: int, n_msaa: int) -> _Frame:
+        zeros3 = lambda: np.zeros((3, n_pix), np.float32)
+        return cls(
+            z=np.full(n_pix, np.inf, np.float32),
+            valid=np.zeros(n_pix, bool),
+            ao=np.ones(n_pix, np.float32),
+            ao_var=np.zeros(n_pix, np.float32),
+            normals=zeros3() if scene.normals else None,
+            mask=np.ones(n_pix, np.float32) if scene.mask else None,
+            msaa=np.full((n_msaa, n_pix), np.inf, np.float32) if scene.msaa else None,
+            origin=zeros3(),
+            geo_n=zeros3(),
+            shade_n=zeros3(),
+        )
+
+
+class _Camera:
+    """World -> D3D view space for one sensor (Mitsuba's camera has +x left: x is flipped)."""
+
+    def __init__(self, sensor_obj: Any) -> None:
+        to_world = np.array(sensor_obj.world_transform().matrix, dtype=np.float64).reshape(4, 4)
+        to_cam = np.linalg.inv(to_world)
+        d3d = np.diag([-1.0, 1.0, 1.0])
+        self.point = d3d @ to_cam[:3, :3], d3d @ to_cam[:3, 3]
+        self.normal = d3d @ to_world[:3, :3].T  # inverse transpose of to_cam's linear part
+
+    def z(self, p: np.ndarray) -> np.ndarray:
+        return (self.point[0][2] @ p.astype(np.float64) + self.point[1][2]).astype(np.float32)
+
+
+def _primary_pass(tracer, camera, f, scenes, masked_index, size, msaa_pos, step) -> None:
+    """Camera rays: Z, valid, mask, normals and the AO origins; then one pass per MSAA sample."""
+    ao_scene, depth_scene = scenes
+    split = ao_scene is not depth_scene
+    width, height = size
+    n_pix = width * height
+    chunk = max(1, RAY_CHUNK // (2 if split else 1))
+    for start in range(0, n_pix, chunk):
+        idx = np.arange(start, min(start + chunk, n_pix))
+        px, py = pixel_positions(width, height, idx)
+        d, hits = tracer.camera_hits([depth_scene, ao_scene] if split else [depth_scene], px, py)
+        base, fine = hits[0], hits[-1]
+        ok = base["valid"]
+        f.valid[idx] = ok
+        f.z[idx[ok]] = camera.z(base["p"][:, ok])
+        if f.mask is not None:
+            f.mask[idx[ok & np.isin(base["shape"], masked_index)]] = 0.0
+        # AO origin: the fine (displaced) hit where there is one, else the base hit
+        use_fine = fine["valid"] & ok
+        src = {k: np.where(use_fine, fine[k], base[k]) for k in ("p", "ng", "ns")}
+        ng = unit(src["ng"])
+        ng = np.where(np.sum(ng * d, axis=0) > 0, -ng, ng)  # face the camera
+        ns = unit(src["ns"])
+        ns = np.where(np.sum(ns * ng, axis=0) < 0, -ns, ns)  # into ng's hemisphere
+        f.origin[:, idx], f.geo_n[:, idx], f.shade_n[:, idx] = src["p"], ng, ns
+        if f.normals is not None:
+            nc = unit((camera.normal @ ns.astype(np.float64)).astype(np.float32))
+            f.normals[:, idx[ok]] = nc[:, ok]
+        step(1)
+        for k, (sx, sy) in enumerate(msaa_pos):
+            assert f.msaa is not None
+            spx, spy = pixel_positions(width, height, idx, (sx / 16.0, sy / 16.0))
+            _, (sh,) = tracer.camera_hits([depth_scene], spx, spy)
+            f.msaa[k, idx[sh["valid"]]] = camera.z(sh["p"][:, sh["valid"]])
+            step(1)
+
+
+def _ao_pass(tracer, ao_scene, f, spp, radius, key, spp_pixels, step) -> None:
+    """``spp`` cosine-weighted shadow rays per valid pixel: AO and the variance of its mean."""
+    todo = np.flatnonzero(f.valid)
+    for start in range(0, len(todo), spp_pixels):
+        pix = todo[start : start + spp_pixels]
+        rays = np.arange(len(pix) * spp, dtype=np.uint64)
+        ray_pix = np.repeat(pix.astype(np.uint64), spp)
+        ray_index = ray_pix * np.uint64(spp) + rays % np.uint64(spp)
+        u1, u2 = uniforms(key, ray_index)
+        ns = np.repeat(f.shade_n[:, pix], spp, axis=1)
+        ng = np.repeat(f.geo_n[:, pix], spp, axis=1)
+        p = np.repeat(f.origin[:, pix], spp, axis=1)
+        dirs = cosine_directions(ns, u1, u2)
+        above = np.sum(dirs * ng, axis=0) > 0
+        eps = (1.0 + np.max(np.abs(p), axis=0)) * np.float32(_RAY_EPS)
+        blocked = tracer.occluded(ao_scene, p + ng * eps, dirs, radius)
+        mean = (above & ~blocked).reshape(len(pix), spp).mean(axis=1)
+        f.ao[pix] = mean
+        f.ao_var[pix] = mean * (1.0 - mean) / max(spp - 1, 1)
+        step(1)
+
+
+def render(
+    scene: Scene,
+    view: int = 0,
+    resolution: Any = (256, 256),
+    spp: int = 256,
+    radius: float | None = None,
+    seed: int = 0,
+    *,
+    progress: bool | None = None,
+) -> GBuffer:
+    """Render one view's G-buffer and ground-truth AO (always renders; see
+    :func:`fit.groundtruth.render_cached`).
+
+    ``resolution`` is ``(W, H)``, an int (square) or ``"WxH"``; ``radius`` the world-space AO
+    radius (the scene's default when ``None``); ``seed`` selects the random stream; ``progress``
+    shows a tqdm bar over ray chunks (``None``: only on a terminal). Returns a :class:`GBuffer`
+    whose ``meta`` is the sidecar (with ``render_seconds``).
+    """
+    t0 = time.perf_counter()
+    width, height = parse_resolution(resolution)
+    spp = check_int("spp", spp, 1)
+    seed = check_int("seed", seed, 0)
+    r = check_radius(scene, radius)
+    v = scene.check_view(view)
+    mi = _mitsuba.mitsuba()
+    ao_scene, depth_scene = mitsuba_scenes(mi, scene)
+    depth_names = [s.id() for s in depth_scene.shapes()]
+    missing = [m for m in scene.mask if m not in depth_names]
+    if missing:
+        raise SceneError(
+            f"scene {scene.name!r}: mask names unknown shapes {missing}; shapes are {depth_names}"
+        )
+    masked_index = np.array([k for k, n in enumerate(depth_names) if n in scene.mask], np.int64)
+    sensor_obj = sensor(mi, scene, view, width, height)
+    tracer = Tracer(mi, sensor_obj)
+    n_pix = width * height
+    msaa_pos = MSAA_POSITIONS[scene.msaa] if scene.msaa else ()
+    f = _Frame.empty(scene, n_pix, len(msaa_pos))
+
+    split = ao_scene is not depth_scene
+    n_prim = math.ceil(n_pix / max(1, RAY_CHUNK // (2 if split else 1)))
+    spp_pixels = max(1, RAY_CHUNK // spp)
+    desc = f"{scene.name} view {view} {width}x{height} {spp} spp"
+    with _progress(n_prim * (1 + len(msaa_pos)) + math.ceil(n_pix / spp_pixels), progress,
+                   desc) as step:
+        _primary_pass(tracer, _Camera(sensor_obj), f, (ao_scene, depth_scene), masked_index,
+                      (width, height), msaa_pos, step)
+        n_ao = math.ceil(int(f.valid.sum()) / spp_pixels)
+        step(max(0, math.ceil(n_pix / spp_pixels) - n_ao))  # sky-only chunks: nothing to trace
+        _ao_pass(tracer, ao_scene, f, spp, r, stream(seed, int(view)), spp_pixels, step)
+
+    shape = (height, width)
+    meta = sidecar_inputs(scene, view, (width, height), spp, seed, r)
+    meta["render_seconds"] = round(time.perf_counter() - t0, 3)
+    meta["camera"] = v.as_dict()
+    return GBuffer(
+        z=f.z.reshape(shape),
+        ao=f.ao.reshape(shape),
+        ao_var=f.ao_var.reshape(shape),
+        valid=f.valid.astype(np.float32).reshape(shape),
+        normals=None if f.normals is None else f.normals.reshape((3, *shape)),
+        mask=None if f.mask is None else f.mask.reshape(shape),
+        msaa=None if f.msaa is None else f.msaa.reshape((len(msaa_pos), *shape)),
+        meta=meta,
+    )
