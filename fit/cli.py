@@ -14,6 +14,7 @@ import contextlib
 import math
 import os
 import sys
+import time
 from collections.abc import Iterator, Sequence
 
 import numpy as np
@@ -79,6 +80,22 @@ def _resolution(text: str) -> tuple[int, int]:
         return parse_resolution(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _ray_address(text: str) -> str:
+    from .cluster import parse_address
+
+    try:
+        return parse_address(text, name=None)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _add_ray(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--ray", type=_ray_address, default=None, metavar="ADDRESS",
+                   help=f"run {what} as Ray tasks: local (a Ray instance on this machine), auto "
+                   "(the cluster this job runs in), HOST:PORT or ray://HOST:PORT (join a "
+                   "running cluster); needs the cluster extra (default: in this process)")
 
 
 def _run(prog: str, work, *args) -> int:
@@ -158,6 +175,7 @@ def _render_parser() -> argparse.ArgumentParser:
         "--force", action="store_true", help="re-render even when a matching render exists"
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_ray(p, "each view's render")
     return p
 
 
@@ -170,18 +188,20 @@ def _render(args: argparse.Namespace) -> int:
     scene = get_scene(args.scene, views=args.views)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise ValueError(f"--out {args.out} exists and is not a directory")
-    for view in range(len(scene.views)):
-        gb = groundtruth.render_cached(
-            scene,
-            view,
-            resolution,
-            args.spp,
-            args.radius,
-            args.seed,
-            args.out,
-            force=args.force,
-            progress=False if args.no_progress else True,
-        )
+    from .cluster import RenderRequest, connect, render_views, run_record
+    from .exr import write_json
+
+    t0 = time.perf_counter()
+    requests = [RenderRequest(scene, v, resolution, args.spp, args.radius, args.seed)
+                for v in range(len(scene.views))]
+    with connect(args.ray) as engine:
+        gbs = render_views(requests, args.out, engine=engine, force=args.force,
+                           progress=False if args.no_progress else True)
+    write_json(os.path.join(args.out, "run.json"), {
+        "scene": scene.name, "ray": args.ray, "renders": [run_record(g.meta) for g in gbs],
+        "seconds_total": time.perf_counter() - t0,
+    })
+    for view, gb in enumerate(gbs):
         exr_path, _ = groundtruth.cache_paths(scene, view, args.out)
         png_path = os.path.splitext(exr_path)[0] + ".png"
         m = gb.meta
@@ -309,6 +329,7 @@ def fit_parser() -> argparse.ArgumentParser:
                    help="directory for params.json, hdao_constants.hlsl, report.png, run.json "
                    "(default %(default)s)")
     f.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    _add_ray(p, "each (scene, view) render and each --per-scene fit group")
     return p
 
 
@@ -364,6 +385,7 @@ def _fit(args: argparse.Namespace) -> None:
             per_scene=args.per_scene,
             weighting=args.weighting,
             cache=args.cache,
+            ray=args.ray,
             **common,
         )
 
@@ -378,5 +400,7 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
         parser.error("--depth/--reference fit own buffers: drop --scene/--per-scene")
     if args.per_scene and not args.scene:
         parser.error("--per-scene needs one or more --scene")
+    if args.ray and (args.depth or args.reference):
+        parser.error("--ray runs renders and per-scene fits: own buffers have neither")
     with _persistent_jax_cache(os.path.join(args.cache, "jax")):
         return _run("hdao-fit", _fit, args)

@@ -1,0 +1,300 @@
+"""Independent work across machines on Ray: ground-truth renders, per-scene fits, study points.
+
+``--ray ADDRESS`` on ``hdao-render``, ``hdao-fit`` and the study (``ray=`` on the Python entry
+points) selects the engine: ``local`` starts a Ray instance on this machine, ``auto`` joins the
+cluster this process was started in (``ray job submit``, ``RAY_ADDRESS``), ``HOST:PORT`` a
+cluster's GCS and ``ray://HOST:PORT`` a Ray Client server. Without it, everything runs in this
+process and Ray is never imported. An address that does not answer fails fast with
+:class:`ClusterError` (a TCP probe comes before ``ray.init``, which would otherwise retry for
+minutes).
+
+The cache stays in the driver: a render task returns the EXR bytes and the sidecar, and the
+driver writes them crash-safely (``fit._cache.store``) as each task finishes, so a task retried
+after a fault never leaves a partial file and a rerun after an interrupted driver reuses every
+render that had finished. Workers trace with the driver's Mitsuba variant or fail naming their
+node; each task caps Dr.Jit's and XLA's threads to the CPUs Ray gave it. Ctrl-C cancels the
+tasks in flight. See ``docs/cluster.md`` for the cluster set-up (runtime_env or shared image).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = [
+    "ClusterError",
+    "Engine",
+    "RenderRequest",
+    "connect",
+    "parse_address",
+    "render_views",
+]
+
+#: Seconds the TCP probe of a ``HOST:PORT`` address waits for an answer.
+PROBE_TIMEOUT_S = 5.0
+
+#: Retries of a task whose worker process died (Ray's own fault tolerance; results are seeded).
+MAX_RETRIES = 3
+
+
+class ClusterError(RuntimeError):
+    """A Ray cluster that cannot be reached or used (the message is one line)."""
+
+
+def parse_address(text: str, name: str | None = "ray") -> str:
+    """``local``, ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``; else ``ValueError`` naming
+    the argument ``name``."""
+    value = str(text).strip()
+    if value in ("local", "auto"):
+        return value
+    rest = value[len("ray://"):] if value.startswith("ray://") else value
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"{name + ': ' if name else ''}expected local, auto, HOST:PORT or "
+                         f"ray://HOST:PORT, got {text!r}")
+    return value
+
+
+def _probe(address: str) -> None:
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host, _, port = rest.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ClusterError(f"no Ray cluster answers at {address} ({reason})") from None
+
+
+def _assigned_cpus() -> int:
+    import ray
+
+    cpus = ray.get_runtime_context().get_assigned_resources().get("CPU", 1.0)
+    return max(1, int(cpus))
+
+
+def _xla_env(cpus: int) -> dict[str, str]:
+    """Worker environment that caps XLA's CPU threads; it must be in place before JAX loads."""
+    flags = "--xla_cpu_multi_thread_eigen=false" if cpus == 1 else ""
+    extra = os.environ.get("XLA_FLAGS", "")
+    return {
+        "XLA_FLAGS": " ".join(f for f in (extra, flags, f"intra_op_parallelism_threads={cpus}")
+                              if f),
+        "OMP_NUM_THREADS": str(cpus),
+    }
+
+
+class Engine:
+    """A connected Ray session: submits tasks and yields their results as they finish."""
+
+    def __init__(self, address: str, node: str) -> None:
+        import ray
+
+        self.ray = ray
+        self.address = address
+        self.driver_node = node
+
+    def run(
+        self,
+        fn: Callable[..., Any],
+        calls: Sequence[tuple[Any, ...]],
+        *,
+        desc: str,
+        progress: bool | None = None,
+        cpus: int = 1,
+    ) -> Iterator[tuple[int, Any]]:
+        """Run ``fn(*args)`` for each ``args`` in ``calls`` as tasks of ``cpus`` CPUs; yield
+        ``(index, result)`` in finishing order, under a tqdm bar over finished tasks. Each task's
+        environment caps XLA's threads to ``cpus`` (JAX reads it when it loads). A task's own
+        exception is re-raised as a one-line :class:`ClusterError`; Ctrl-C (or any error, or
+        closing the iterator) cancels the tasks still in flight."""
+        from tqdm import tqdm
+
+        ray = self.ray
+        remote = ray.remote(fn).options(
+            num_cpus=cpus, max_retries=MAX_RETRIES, runtime_env={"env_vars": _xla_env(cpus)},
+            name=getattr(fn, "__name__", "task"),
+        )
+        refs = [remote.remote(*args) for args in calls]
+        index = {ref: i for i, ref in enumerate(refs)}
+        pending = list(refs)
+        bar = tqdm(total=len(refs), desc=desc, unit="task", disable=progress is False)
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        cause = exc.cause if exc.cause is not None else exc
+                        text = str(cause).strip().splitlines()
+                        raise ClusterError(text[-1] if text else type(cause).__name__) from None
+                    bar.update(1)
+                    yield index[ref], result
+        finally:
+            for ref in pending:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref, force=True)
+            bar.close()
+
+
+@contextlib.contextmanager
+def connect(address: str | None) -> Iterator[Engine | None]:
+    """The engine for ``address`` (``None``: in-process, yields ``None``). A Ray session that
+    this process already opened (``ray.init`` with its own ``runtime_env``, say) is reused and
+    left open; one opened here is shut down on exit."""
+    if address is None:
+        yield None
+        return
+    address = parse_address(address)
+    if address not in ("local", "auto"):
+        _probe(address)
+    try:
+        import ray
+    except ImportError:
+        raise ClusterError(
+            "--ray needs the cluster extra: pip install 'hdao-diff[cluster]'"
+        ) from None
+    opened = not ray.is_initialized()
+    if opened:
+        kwargs: dict[str, Any] = dict(logging_level="error", log_to_driver=False)
+        try:
+            if address == "local":
+                ray.init(include_dashboard=False, **kwargs)
+            else:
+                ray.init(address=address, **kwargs)
+        except Exception as exc:  # ConnectionError, RuntimeError, grpc errors
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise ClusterError(f"cannot join the Ray cluster at {address}: {first}") from None
+    try:
+        yield Engine(address, ray.get_runtime_context().get_node_id())
+    finally:
+        if opened:
+            ray.shutdown()
+
+
+# ------------------------------------------------------------------------------- renders
+@dataclass(frozen=True)
+class RenderRequest:
+    """One (scene, view) render: the inputs of :func:`fit.groundtruth.render`."""
+
+    scene: Any
+    view: int
+    resolution: Any
+    spp: int
+    radius: float | None
+    seed: int
+
+
+def _render_task(req: RenderRequest, variant: str) -> tuple[bytes, dict[str, Any]]:
+    """A worker's render: (EXR bytes, sidecar) with the node it ran on; the driver stores it."""
+    import ray
+
+    from . import _mitsuba
+    from ._cache import encode_exr
+    from ._render import render
+
+    node = ray.get_runtime_context().get_node_id()
+    have = _mitsuba.variant()  # before drjit loads: it picks the libLLVM
+    if have != variant:
+        raise ClusterError(
+            f"node {node}: Mitsuba variant {have} differs from the driver's {variant} (install "
+            "libllvm19 there or set DRJIT_LIBLLVM_PATH)"
+        )
+    import drjit as dr
+
+    dr.set_thread_count(_assigned_cpus())
+    gb = render(req.scene, req.view, req.resolution, req.spp, req.radius, req.seed,
+                progress=False)
+    gb.meta["node"] = node
+    return encode_exr(gb), gb.meta
+
+
+def run_record(meta: dict[str, Any]) -> dict[str, Any]:
+    """What run.json records of one render: scene, view, node, seconds, and whether reused."""
+    return {"scene": meta["scene"], "view": meta["view"], "node": meta.get("node", "local"),
+            "seconds": meta.get("render_seconds"), "cached": bool(meta.get("cached"))}
+
+
+def render_views(
+    requests: Sequence[RenderRequest],
+    cache_dir: str | os.PathLike[str],
+    *,
+    engine: Engine | None = None,
+    force: bool = False,
+    progress: bool | None = None,
+) -> list[Any]:
+    """Every request through the cache, in order: reused when the cache holds it, else
+    rendered here (``engine=None``) or as one Ray task each, stored as each one finishes.
+    Returns the G-buffers; each ``meta`` has ``cached`` and ``node``."""
+    from . import _mitsuba, groundtruth
+    from ._gbuffer import GBuffer
+    from .exr import read_exr
+
+    if engine is None:
+        return [groundtruth.render_cached(r.scene, r.view, r.resolution, r.spp, r.radius,
+                                          r.seed, cache_dir, force=force, progress=progress)
+                for r in requests]
+    out: list[Any] = [None] * len(requests)
+    todo = []
+    for i, r in enumerate(requests):
+        hit = None if force else groundtruth.load_cached(r.scene, r.view, r.resolution, r.spp,
+                                                         r.radius, r.seed, cache_dir)
+        if hit is not None:
+            hit.meta["cached"] = True
+            out[i] = hit
+        else:
+            todo.append(i)
+    if not todo:
+        return out
+    variant = _mitsuba.variant()
+    tasks = engine.run(_render_task, [(requests[i], variant) for i in todo],
+                       desc="ground truth (Ray)", progress=progress)
+    with contextlib.closing(tasks):
+        for k, (exr, meta) in tasks:
+            r = requests[todo[k]]
+            side = groundtruth.store(exr, meta, r.scene, r.view, cache_dir)
+            exr_path, _ = groundtruth.cache_paths(r.scene, r.view, cache_dir)
+            out[todo[k]] = GBuffer.from_channels(read_exr(exr_path), {**side, "cached": False})
+    return out
+
+
+# ----------------------------------------------------------------------------------- fits
+def _fit_task(group: list[list[Any]], kernel_scales: list[Any], kwargs: dict[str, Any]):
+    from .solve import fit_many
+
+    return fit_many(group, kernel_scales, **kwargs)
+
+
+def fit_groups(problems: Sequence[Sequence[Any]]) -> list[list[int]]:
+    """The problem indices solved together, as ``fit.solve.fit_many`` groups them in process:
+    all under one vmap when their shapes and effects agree, otherwise one by one."""
+    from .objective import stackable
+
+    if len(problems) > 1 and not stackable(problems):
+        return [[i] for i in range(len(problems))]
+    return [list(range(len(problems)))]
+
+
+def fit_many_on(engine: Engine) -> Callable[..., list[Any]]:
+    """``fit.solve.fit_many`` with one Ray task per vmapped group (the same groups, so the same
+    numbers as in process)."""
+
+    def solve(problems, kernel_scales, *, progress=None, **kwargs):
+        problems = [list(p) for p in problems]
+        groups = fit_groups(problems)
+        calls = [([problems[i] for i in g], list(kernel_scales), {**kwargs, "progress": False})
+                 for g in groups]
+        out: list[Any] = [None] * len(problems)
+        tasks = engine.run(_fit_task, calls, desc="fits (Ray)", progress=progress)
+        with contextlib.closing(tasks):
+            for k, results in tasks:
+                for i, r in zip(groups[k], results, strict=True):
+                    out[i] = r
+        return out
+
+    return solve
