@@ -37,7 +37,7 @@ lint: setup
 	$(BIN)/ruff check .
 
 study: setup
-	$(BIN)/python -m benchmarks.study
+	$(BIN)/python -m benchmarks.study $(ARGS)
 
 bench: setup
 	$(BIN)/python -m benchmarks.bench

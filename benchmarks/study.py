@@ -155,14 +155,21 @@ def _bar(iterable, progress: bool | None, **kw):
 
 
 # -------------------------------------------------------------------------------- ground truth
-def load_scene_targets(cfg: Mapping[str, Any], cache: str, progress: bool | None):
-    """Per scene: (targets, projected radii in px, G-buffers), rendered or from the cache."""
+def load_scene_targets(cfg: Mapping[str, Any], cache: str, progress: bool | None,
+                       engine: Any = None):
+    """Per scene: (targets, projected radii in px, G-buffers), rendered or from the cache (with
+    a Ray ``engine``, every missing view is first rendered as one task)."""
     from fit import groundtruth
     from fit.app import projected_radius_px, scene_effects
+    from fit.cluster import RenderRequest, render_views
     from fit.objective import target_from_gbuffer
     from fit.scenes import get_scene
 
     folder = cache_dir(cache, cfg["resolution"], cfg["spp"], cfg["seed"])
+    if engine is not None:
+        render_views([RenderRequest(sc, v, cfg["resolution"], cfg["spp"], None, cfg["seed"])
+                      for sc in (get_scene(n, views=cfg["views"]) for n in cfg["scenes"])
+                      for v in range(len(sc.views))], folder, engine=engine, progress=progress)
     out = {}
     for name in _bar(cfg["scenes"], progress, desc="ground truth"):
         scene = get_scene(name, views=cfg["views"])
@@ -180,9 +187,12 @@ def load_scene_targets(cfg: Mapping[str, Any], cache: str, progress: bool | None
     return out
 
 
-def noise_curve(cfg: Mapping[str, Any], cache: str, progress: bool | None) -> dict[str, Any]:
-    """GT noise and render seconds against spp on one scene, view 0."""
+def noise_curve(cfg: Mapping[str, Any], cache: str, progress: bool | None,
+                engine: Any = None) -> dict[str, Any]:
+    """GT noise and render seconds against spp on one scene, view 0 (with a Ray ``engine``, one
+    task per missing render)."""
     from fit import groundtruth
+    from fit.cluster import RenderRequest, render_views
     from fit.scenes import get_scene
 
     scene = get_scene(cfg["noise_scene"], views=1)
@@ -190,7 +200,10 @@ def noise_curve(cfg: Mapping[str, Any], cache: str, progress: bool | None) -> di
     ref_spp, ref_seed = cfg["noise_reference_spp"], seed + 1
     jobs = [(s, seed) for s in cfg["noise_spp"]] + [(ref_spp, ref_seed)]
     folders = {job: cache_dir(cache, res, job[0], job[1], kind="-noise") for job in jobs}
-    if any(groundtruth.load_cached(scene, 0, res, spp, None, sd, folders[(spp, sd)]) is None
+    if engine is not None:
+        render_views([RenderRequest(scene, 0, res, spp, None, sd) for spp, sd in jobs],
+                     [folders[job] for job in jobs], engine=engine, progress=progress)
+    elif any(groundtruth.load_cached(scene, 0, res, spp, None, sd, folders[(spp, sd)]) is None
            for spp, sd in jobs):
         # a throw-away render first, so no timed render pays the scene build and kernel set-up
         groundtruth.render(scene, 0, res, 2, None, seed, progress=False)
@@ -322,7 +335,24 @@ def fit_variants(name: str, targets: Sequence[Any]) -> list[tuple[str, bool, lis
     return out
 
 
-def run_fits(cfg, scene_data, progress) -> list[dict[str, Any]]:
+def _fit_point(cfg, scene_data, quality):
+    """One study point as a Ray task: one scene at one quality level (its fit variants)."""
+    return run_fits({**cfg, "qualities": [quality]}, scene_data, False)
+
+
+def run_fits(cfg, scene_data, progress, engine: Any = None) -> list[dict[str, Any]]:
+    if engine is not None:  # one task per scene x quality level; rows in the in-process order
+        import contextlib
+
+        points = [(name, q) for name in scene_data for q in cfg["qualities"]]
+        done: dict[tuple[str, int], list[dict[str, Any]]] = {}
+        tasks = engine.run(_fit_point, [(cfg, {n: scene_data[n]}, q) for n, q in points],
+                           desc="fits (Ray)", progress=progress)
+        with contextlib.closing(tasks):
+            for k, rows in tasks:
+                done[points[k]] = rows
+        return [done[(name, q)][v] for name in scene_data
+                for v in range(len(done[(name, cfg["qualities"][0])])) for q in cfg["qualities"]]
     from fit.objective import param_names
     from fit.report import evaluate
     from fit.solve import fit, kernel_scale_candidates
@@ -635,9 +665,19 @@ def run_study(
     cache: str = "out/cache",
     progress: bool | None = None,
     echo: Callable[[str], Any] = print,
+    ray: str | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Run every measurement and write the three files; returns (JSON data, what the plot draws).
-    ``cfg`` comes from :func:`resolve_config`."""
+    ``cfg`` comes from :func:`resolve_config`. With ``ray`` (an address, see ``fit.cluster``)
+    the renders and the study points (scene x quality level) run as Ray tasks; the frame
+    timings run here while no task is in flight."""
+    from fit.cluster import connect
+
+    with connect(ray) as engine:
+        return _run_study(cfg, out=out, cache=cache, progress=progress, echo=echo, engine=engine)
+
+
+def _run_study(cfg, *, out, cache, progress, echo, engine):
     import jax
 
     if os.path.exists(out) and not os.path.isdir(out):
@@ -646,11 +686,11 @@ def run_study(
     phases: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    scene_data = load_scene_targets(cfg, cache, progress)
+    scene_data = load_scene_targets(cfg, cache, progress, engine)
     phases["groundtruth"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    gt = noise_curve(cfg, cache, progress)
+    gt = noise_curve(cfg, cache, progress, engine)
     phases["groundtruth_noise"] = time.perf_counter() - t0
 
     # one rendered view per effect combination that a fit row uses
@@ -659,11 +699,11 @@ def run_study(
         for _label, _normals, ts in fit_variants(_name, targets):
             samples.setdefault(effect_key(ts[0].effects), (ts[0].effects, ts[0], gbs[0]))
     t0 = time.perf_counter()
-    times = frame_times(cfg, samples, progress)
+    times = frame_times(cfg, samples, progress)  # every task has finished: nothing runs beside
     phases["frame_time"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    rows = run_fits(cfg, scene_data, progress)
+    rows = run_fits(cfg, scene_data, progress, engine)
     phases["fits"] = time.perf_counter() - t0
     attach_times(rows, times)
 
@@ -736,18 +776,29 @@ def _parser() -> argparse.ArgumentParser:
                    "study-* folders in it)")
     p.add_argument("--out", default="docs", help="output folder (default docs)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run the renders and the study points (scene x quality) as Ray tasks: "
+                   "local, auto, HOST:PORT or ray://HOST:PORT (default: in this process)")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    from fit.cluster import ClusterError, parse_address
+
     try:
         cfg = resolve_config(vars(args))
+        if args.ray is not None:
+            parse_address(args.ray, "--ray")
     except ValueError as exc:  # SceneError is a ValueError
         print(f"benchmarks.study: error: {exc}", file=sys.stderr)
         return 2
-    run_study(cfg, out=args.out, cache=args.cache,
-              progress=False if args.no_progress else None)
+    try:
+        run_study(cfg, out=args.out, cache=args.cache,
+                  progress=False if args.no_progress else None, ray=args.ray)
+    except ClusterError as exc:
+        print(f"benchmarks.study: error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

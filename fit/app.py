@@ -35,6 +35,7 @@ class Problem:
     view_names: list[str]
     radii_px: list[float | None] = field(default_factory=list)
     sidecars: list[dict[str, Any]] = field(default_factory=list)
+    renders: list[dict[str, Any]] = field(default_factory=list)  # run.json: scene, view, node
 
 
 def scene_effects(scene: Any) -> Effects:
@@ -60,23 +61,44 @@ def scene_problem(
     cache: str = "out/cache",
     weighting: str = "uniform",
     progress: bool | None = None,
+    engine: Any = None,
 ) -> Problem:
-    """Render (or reuse from cache) the views of one scene."""
-    from . import groundtruth
+    """Render (or reuse from cache) the views of one scene: here, or on Ray with an `engine`
+    (`fit.cluster.connect`)."""
+    return scene_problems([name], resolution=resolution, spp=spp, radius=radius, seed=seed,
+                          views=views, cache=cache, weighting=weighting, progress=progress,
+                          engine=engine)[0]
+
+
+def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION,
+                   spp: int = DEFAULT_SPP, radius: float | None = None, seed: int = 0,
+                   views: int | None = None, cache: str = "out/cache",
+                   weighting: str = "uniform", progress: bool | None = None,
+                   engine: Any = None) -> list[Problem]:
+    """One problem per scene; every (scene, view) render is one task under Ray."""
+    from .cluster import RenderRequest, render_views, run_record
     from .scenes import get_scene
 
-    scene = get_scene(name, views=views)
-    effects = scene_effects(scene)
-    p = Problem(scene.name, [scene.name], [], [])
-    for v in range(len(scene.views)):
-        gb = groundtruth.render_cached(scene, v, resolution, spp, radius, seed, cache,
-                                       progress=progress)
-        t = target_from_gbuffer(gb, effects, scene.stem(v), weighting=weighting)
-        p.targets.append(t)
-        p.view_names.append(scene.stem(v))
-        p.radii_px.append(projected_radius_px(scene.views[v].fov, t, float(gb.meta["radius"])))
-        p.sidecars.append({k: val for k, val in gb.meta.items() if k != "cached"})
-    return p
+    scenes = [get_scene(n, views=views) for n in names]
+    requests = [RenderRequest(sc, v, resolution, spp, radius, seed)
+                for sc in scenes for v in range(len(sc.views))]
+    gbs = iter(render_views(requests, cache, engine=engine, progress=progress))
+    problems = []
+    for scene in scenes:
+        effects = scene_effects(scene)
+        p = Problem(scene.name, [scene.name], [], [])
+        for v in range(len(scene.views)):
+            gb = next(gbs)
+            t = target_from_gbuffer(gb, effects, scene.stem(v), weighting=weighting)
+            p.targets.append(t)
+            p.view_names.append(scene.stem(v))
+            p.radii_px.append(projected_radius_px(scene.views[v].fov, t,
+                                                  float(gb.meta["radius"])))
+            p.sidecars.append({"node": "local", **{k: val for k, val in gb.meta.items()
+                                                   if k != "cached"}})
+            p.renders.append(run_record(gb.meta))
+        problems.append(p)
+    return problems
 
 
 def merge(problems: Sequence[Problem]) -> Problem:
@@ -88,6 +110,7 @@ def merge(problems: Sequence[Problem]) -> Problem:
         out.view_names += p.view_names
         out.radii_px += p.radii_px
         out.sidecars += p.sidecars
+        out.renders += p.renders
     return out
 
 
@@ -102,19 +125,24 @@ def run_fit(
     per_scene: bool = False,
     weighting: str = "uniform",
     cache: str = "out/cache",
+    ray: str | None = None,
     **kwargs: Any,
 ) -> list[dict[str, Any]]:
     """Fit the scenes' views: one shared set (default) or one set per scene (`per_scene`).
-    Other keywords go to `fit_problems`. Returns the params.json contents."""
+    `ray` (`local`, `auto`, `HOST:PORT`, `ray://HOST:PORT`; `fit.cluster`) runs each render,
+    and with `per_scene` each fit group, as a Ray task; the shared fit stays here. Other
+    keywords go to `fit_problems`. Returns the params.json contents."""
+    from .cluster import connect
+
     t0 = time.perf_counter()
-    problems = [
-        scene_problem(s, resolution=resolution, spp=spp, radius=radius, seed=seed, views=views,
-                      cache=cache, weighting=weighting, progress=kwargs.get("progress"))
-        for s in scenes
-    ]
-    if not per_scene:
-        problems = [merge(problems)]
-    return fit_problems(problems, per_scene=per_scene, t_start=t0, **kwargs)
+    with connect(ray) as engine:
+        problems = scene_problems(scenes, resolution=resolution, spp=spp, radius=radius,
+                                  seed=seed, views=views, cache=cache, weighting=weighting,
+                                  progress=kwargs.get("progress"), engine=engine)
+        if not per_scene:
+            problems = [merge(problems)]
+        return fit_problems(problems, per_scene=per_scene, t_start=t0, engine=engine,
+                            **kwargs)
 
 
 def run_fit_buffers(
@@ -159,10 +187,12 @@ def fit_problems(
     progress: bool | None = None,
     echo: Any = print,
     t_start: float | None = None,
+    engine: Any = None,
 ) -> list[dict[str, Any]]:
     """Solve (problems of equal shapes together under jax.vmap), then write per problem
     params.json, hdao_constants.hlsl, report.png and run.json: into `out`, or `out/<scene>/`
-    with `per_scene` plus a summary table. Nothing is written for a failed fit."""
+    with `per_scene` plus a summary table. Nothing is written for a failed fit. With an
+    `engine` (`fit.cluster.connect`) and `per_scene`, each vmapped group is one Ray task."""
     t_start = time.perf_counter() if t_start is None else t_start
     if os.path.exists(out) and not os.path.isdir(out):
         raise ParameterError(f"out: {out} exists and is not a directory")
@@ -174,7 +204,10 @@ def fit_problems(
         known = [r for p in problems for r in p.radii_px if r is not None]
         candidates = kernel_scale_candidates(float(np.median(known)) if known else None,
                                              quality, width)
-    results = fit_many([p.targets for p in problems], candidates, quality=quality,
+    from .cluster import fit_many_on
+
+    solve_many = fit_many if engine is None or not per_scene else fit_many_on(engine)
+    results = solve_many([p.targets for p in problems], candidates, quality=quality,
                        solver=solver, progress=progress)
     failed = [f"{p.label} ({r.solver_result})"
               for p, r in zip(problems, results, strict=True) if not r.ok]
@@ -245,6 +278,7 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
         "scenes": list(p.scenes), "views": p.view_names, "quality": q, "solver": r.solver,
         "kernel_scale_candidates": [list(c) for c in candidates], "searched": r.searched,
         "stages": [vars(s) for s in r.stages], "mse_views_fitted": r.mse_views,
+        "renders": list(p.renders),
         "seconds_total": time.perf_counter() - t_start,
     })
     save_params(os.path.join(out, "params.json"), params)  # last: its presence means done
