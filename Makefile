@@ -1,4 +1,5 @@
-# Set-up is idempotent: the venv is rebuilt only when pyproject.toml changes, and libLLVM 19
+# Set-up is idempotent: the venv is re-installed only when pyproject.toml or the native kernel's
+# sources change (a C++ toolchain comes from apt when missing), and libLLVM 19
 # (needed by Mitsuba's fast llvm_ad_rgb variant) is installed only when it is missing.
 PY      ?= python3
 VENV    := .venv
@@ -11,7 +12,23 @@ export DRJIT_LIBLLVM_PATH ?= $(LLVM_SO)
 
 setup: $(STAMP) llvm
 
-$(STAMP): pyproject.toml
+# The native kernel is compiled by the install (scikit-build-core, CMakeLists.txt): rebuild when
+# a C++ source or the CMake file changes. CMake itself comes from PyPI when missing.
+NATIVE_SRC := CMakeLists.txt $(wildcard hdao_diff/_native/*.cc hdao_diff/_native/*.h)
+
+$(STAMP): pyproject.toml $(NATIVE_SRC)
+	@if ! command -v c++ >/dev/null 2>&1; then \
+	  if command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing a C++ toolchain (g++) for the native kernel"; \
+	    apt-get update -q && apt-get install -y -q g++; \
+	  else echo "error: no C++ compiler (c++) and no apt-get; install g++ or clang++" >&2; exit 1; fi; \
+	fi
+	@if ! $(PY) -c "import os, sysconfig; exit(not os.path.exists(os.path.join(sysconfig.get_paths()['include'], 'Python.h')))"; then \
+	  if command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing the Python headers (python3-dev) for the native kernel"; \
+	    apt-get update -q && apt-get install -y -q python3-dev; \
+	  else echo "error: Python.h missing and no apt-get; install your Python's headers" >&2; exit 1; fi; \
+	fi
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	# torch first, pinned: the CPU build on this disk, not a multi-GB CUDA build.
@@ -43,4 +60,4 @@ bench: setup
 	$(BIN)/python -m benchmarks.bench
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out .pytest_cache build

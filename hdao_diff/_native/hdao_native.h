@@ -8,6 +8,11 @@
 //
 // Parameters per batch item: HDAO_NPARAM values in this order (the Python PARAM_NAMES order,
 // then the temperature, ignored in hard mode).
+//
+// Additions to the first version: hdao_exp_f32/_f64 (the kernel's exp, for tests and for the
+// benchmark's bound). Derivatives follow autodiff of _kernel.py: in hard mode the valley tests
+// have none, but intensity and (with normals) the normals through the gate's |dot| terms do.
+// Errors: every entry point returns nonzero with hdao_last_error() set, never a silent NaN.
 #pragma once
 #include <stdint.h>
 
@@ -76,6 +81,11 @@ int32_t hdao_vjp_f32(const hdao_config* c, int64_t batch, hdao_strides s, const 
 int32_t hdao_vjp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
                      const double* normals, const uint8_t* mask, const double* params,
                      const double* g, double* g_z, double* g_normals, double* g_params);
+
+// The kernel's vectorised exp over n values (single-threaded; arguments within +-80 in float,
+// +-700 in double). For tests of its accuracy and the benchmark's bound.
+void hdao_exp_f32(const float* x, float* y, int64_t n);
+void hdao_exp_f64(const double* x, double* y, int64_t n);
 
 #ifdef __cplusplus
 }

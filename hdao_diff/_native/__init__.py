@@ -1,0 +1,324 @@
+"""Loader of the native CPU kernel (hdao_native.h) and its NumPy-level entry points.
+
+The library is compiled by the install (CMakeLists.txt, scikit-build-core) as the extension
+module `hdao_diff._native._lib`; it is found by module name (so editable installs work) and
+loaded through ctypes, which releases the GIL during each call. Nothing compiles here: if the
+library is absent, `available()` is False and `unavailable_reason()` says why.
+
+`load()` returns the ctypes.CDLL with its prototypes set and the two structs attached as
+`lib.hdao_config` and `lib.hdao_strides` (pointer fields take integer addresses), for bindings
+that pass framework tensors' data pointers. The functions below take NumPy arrays:
+
+    cfg = config(recipe, normals=..., mask=..., soft=..., n_threads=0)
+    ao = forward(cfg, z, params, normals=None, mask=None)
+    ao, t_ao = jvp(cfg, z, params, t_z=None, t_normals=None, t_params=None, ...)
+    g_z, g_normals, g_params = vjp(cfg, z, params, g, normals=None, mask=None, need_z=True, ...)
+
+Arrays are batched: z (B, H, W), normals (B, 3, H, W), mask (B, H, W) bool, params (B, 6) in
+`PARAM_ORDER`; a batch stride of 0 (np.broadcast_to) shares an operand across the batch without
+a copy. Tangents are (B, K, ...) (t_params (B, K, 6)); outputs are dense and fully batched.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.util
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .._effects import Effects
+from .._errors import DTypeError, HDAOError, ParameterError, ShapeError
+from .._params import ACCEPT_FLOOR, ANGLE_FLOOR, GATE_CENTRE, PARAM_NAMES
+from .._pattern import LANES, NORMAL_PAIRS, Recipe
+
+#: Parameter order of the native calls: PARAM_NAMES, then the temperature.
+PARAM_ORDER: tuple[str, ...] = (*PARAM_NAMES, "temperature")
+NPARAM = len(PARAM_ORDER)
+MODULE = "hdao_diff._native._lib"
+
+
+class NativeError(HDAOError, RuntimeError):
+    """The native library is absent, or a call failed for a reason other than its inputs."""
+
+
+_P = ctypes.c_void_p
+
+
+class Config(ctypes.Structure):
+    _fields_ = [
+        ("h", ctypes.c_int32),
+        ("w", ctypes.c_int32),
+        ("n_gathers", ctypes.c_int32),
+        ("offsets", _P),
+        ("weights", _P),
+        ("lanes", _P),
+        ("normal_pairs", _P),
+        ("norm", ctypes.c_double),
+        ("accept_floor", ctypes.c_double),
+        ("angle_floor", ctypes.c_double),
+        ("gate_centre", ctypes.c_double),
+        ("has_normals", ctypes.c_int32),
+        ("has_mask", ctypes.c_int32),
+        ("soft", ctypes.c_int32),
+        ("n_threads", ctypes.c_int32),
+    ]
+
+
+class Strides(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_int64) for n in ("z", "normals", "mask", "params")]
+
+
+_I32, _I64 = ctypes.c_int32, ctypes.c_int64
+
+
+def _prototypes(lib: ctypes.CDLL) -> None:
+    cfg = ctypes.POINTER(Config)
+    lib.hdao_last_error.restype = ctypes.c_char_p
+    lib.hdao_last_error.argtypes = []
+    lib.hdao_isa.restype = ctypes.c_char_p
+    lib.hdao_isa.argtypes = []
+    lib.hdao_default_threads.restype = _I32
+    lib.hdao_default_threads.argtypes = []
+    for t in ("f32", "f64"):
+        f = getattr(lib, f"hdao_forward_{t}")
+        f.restype, f.argtypes = _I32, [cfg, _I64, Strides, _P, _P, _P, _P, _P]
+        f = getattr(lib, f"hdao_jvp_{t}")
+        f.restype = _I32
+        f.argtypes = [cfg, _I64, Strides, _P, _P, _P, _P, _I32, Strides, _P, _P, _P, _P, _P]
+        f = getattr(lib, f"hdao_vjp_{t}")
+        f.restype, f.argtypes = _I32, [cfg, _I64, Strides, _P, _P, _P, _P, _P, _P, _P, _P]
+        f = getattr(lib, f"hdao_exp_{t}")
+        f.restype, f.argtypes = None, [_P, _P, _I64]
+    lib.hdao_config = Config
+    lib.hdao_strides = Strides
+
+
+_state: dict[str, Any] = {}
+
+
+def load() -> ctypes.CDLL:
+    """The library (loaded once); raises NativeError saying why when it cannot be loaded."""
+    if "lib" in _state:
+        return _state["lib"]
+    if "why" in _state:
+        raise NativeError(_state["why"])
+    try:
+        spec = importlib.util.find_spec(MODULE)
+        if spec is None or not spec.origin:
+            raise NativeError(f"{MODULE} is not built (install the package with `pip install -e "
+                              ".` or `make setup` to compile it)")
+        lib = ctypes.CDLL(spec.origin)
+        _prototypes(lib)
+    except (OSError, AttributeError, ImportError, NativeError) as exc:
+        _state["why"] = f"{type(exc).__name__}: {exc}"
+        raise NativeError(_state["why"]) from exc
+    _state["lib"] = lib
+    return lib
+
+
+def available() -> bool:
+    try:
+        load()
+    except NativeError:
+        return False
+    return True
+
+
+def unavailable_reason() -> str | None:
+    """Why the library did not load (None when it did)."""
+    return None if available() else _state["why"]
+
+
+def isa() -> str:
+    """The SIMD code path the library runs: "avx512", "avx2" or "baseline"."""
+    return load().hdao_isa().decode()
+
+
+def default_threads() -> int:
+    return int(load().hdao_default_threads())
+
+
+# --- configuration ---------------------------------------------------------------------------
+
+_LANES = np.ascontiguousarray(LANES, dtype=np.int32)
+_PAIRS = np.ascontiguousarray(NORMAL_PAIRS, dtype=np.int32)
+
+
+@dataclass
+class NativeConfig:
+    """An hdao_config together with the arrays its pointers address (kept alive with it)."""
+
+    struct: Config
+    h: int
+    w: int
+    normals: bool
+    mask: bool
+    soft: bool
+    arrays: tuple = field(default_factory=tuple)
+
+    @property
+    def ref(self):
+        return ctypes.byref(self.struct)
+
+
+def config(rec: Recipe, h: int, w: int, *, normals: bool = False, mask: bool = False,
+           soft: bool = False, n_threads: int = 0) -> NativeConfig:
+    """The native call's configuration for an (h, w) image, the recipe and the effects."""
+    if h < 1 or w < 1:
+        raise ShapeError(f"h, w: expected an image of at least 1x1 texels, got ({h}, {w})")
+    offsets = np.ascontiguousarray(rec.gathers, dtype=np.int32).reshape(-1, 2)
+    weights = np.ascontiguousarray(rec.weights, dtype=np.float64).reshape(-1, 4)
+    k = Effects(normals=normals).normalisation
+    s = Config(
+        h=h, w=w, n_gathers=offsets.shape[0],
+        offsets=offsets.ctypes.data, weights=weights.ctypes.data, lanes=_LANES.ctypes.data,
+        normal_pairs=_PAIRS.ctypes.data, norm=k * rec.total, accept_floor=ACCEPT_FLOOR,
+        angle_floor=ANGLE_FLOOR, gate_centre=GATE_CENTRE, has_normals=int(normals),
+        has_mask=int(mask), soft=int(soft), n_threads=int(n_threads),
+    )
+    return NativeConfig(s, h, w, normals, mask, soft, (offsets, weights))
+
+
+def params_vector(reject_radius, accept_radius, intensity, normal_scale=0.0, accept_angle=0.0,
+                  temperature=None, dtype=np.float64) -> np.ndarray:
+    """One batch item's parameters in PARAM_ORDER (temperature 0 in hard mode)."""
+    t = 0.0 if temperature is None else temperature
+    return np.array([reject_radius, accept_radius, intensity, normal_scale, accept_angle, t],
+                    dtype=dtype)
+
+
+# --- NumPy entry points ----------------------------------------------------------------------
+
+
+def _dtype(z: np.ndarray) -> np.dtype:
+    if z.dtype not in (np.float32, np.float64):
+        raise DTypeError(f"z: expected float32 or float64, got {z.dtype}")
+    return z.dtype
+
+
+def _batched(name: str, a, inner: tuple[int, ...], dtype, batch: int | None = None):
+    """(array, batch stride in elements) for a (B, *inner) operand with C-contiguous items."""
+    if a is None:
+        return None, 0
+    a = np.asarray(a)
+    if a.dtype != dtype:
+        raise DTypeError(f"{name}: expected {np.dtype(dtype).name}, got {a.dtype}")
+    if a.ndim != len(inner) + 1 or tuple(a.shape[1:]) != inner:
+        raise ShapeError(f"{name}: expected shape (B, {', '.join(map(str, inner))}), got "
+                         f"{a.shape}")
+    if batch is not None and a.shape[0] != batch:
+        raise ShapeError(f"{name}: expected batch {batch}, got {a.shape[0]}")
+    if a.shape[0] and not a[0].flags.c_contiguous:
+        a = np.ascontiguousarray(a)
+    stride = 0 if a.shape[0] <= 1 else a.strides[0]
+    if stride % a.itemsize:
+        a, stride = np.ascontiguousarray(a), int(np.prod(inner)) * a.itemsize
+    return a, stride // a.itemsize
+
+
+def _ptr(a) -> int | None:
+    return None if a is None else a.ctypes.data
+
+
+def _check(lib, rc: int) -> None:
+    if rc == 0:
+        return
+    msg = lib.hdao_last_error().decode()
+    if msg.startswith("out of memory") or msg.startswith("internal"):
+        raise NativeError(f"native kernel: {msg}")
+    raise ParameterError(f"native kernel: {msg}")
+
+
+def _operands(cfg: NativeConfig, z, params, normals, mask):
+    z = np.asarray(z)
+    dt = _dtype(z)
+    h, w = cfg.h, cfg.w
+    z, sz = _batched("z", z, (h, w), dt)
+    b = z.shape[0]
+    if cfg.normals != (normals is not None):
+        raise ParameterError(f"normals: the config says normals={cfg.normals}, got "
+                             f"{'an array' if normals is not None else 'None'}")
+    if cfg.mask != (mask is not None):
+        raise ParameterError(f"mask: the config says mask={cfg.mask}, got "
+                             f"{'an array' if mask is not None else 'None'}")
+    n, sn = _batched("normals", normals, (3, h, w), dt, b)
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.dtype == np.bool_:
+            mask = mask.view(np.uint8)
+    m, sm = _batched("mask", mask, (h, w), np.uint8, b)
+    params = np.asarray(params)
+    if params.ndim == 1:
+        params = np.broadcast_to(params, (b, params.shape[0]))
+    p, sp = _batched("params", params, (NPARAM,), dt, b)
+    return dt, b, (z, n, m, p), Strides(sz, sn, sm, sp)
+
+
+def _suffix(dt) -> str:
+    return "f64" if dt == np.float64 else "f32"
+
+
+def forward(cfg: NativeConfig, z, params, normals=None, mask=None) -> np.ndarray:
+    """AO (B, H, W) of prepared camera Z (B, H, W) (+inf sky)."""
+    lib = load()
+    dt, b, (z, n, m, p), s = _operands(cfg, z, params, normals, mask)
+    ao = np.empty((b, cfg.h, cfg.w), dtype=dt)
+    _check(lib, getattr(lib, f"hdao_forward_{_suffix(dt)}")(
+        cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(ao)))
+    return ao
+
+
+def jvp(cfg: NativeConfig, z, params, t_z=None, t_normals=None, t_params=None, normals=None,
+        mask=None, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(ao (B, H, W), t_ao (B, K, H, W)) for K tangents of z, normals and the parameters
+    (absent ones zero)."""
+    lib = load()
+    dt, b, (z, n, m, p), s = _operands(cfg, z, params, normals, mask)
+    if k is None:
+        given = [a for a in (t_z, t_normals, t_params) if a is not None]
+        if not given:
+            raise ParameterError("jvp: expected at least one tangent (or k)")
+        k = int(np.shape(given[0])[1])
+    h, w = cfg.h, cfg.w
+    tz, stz = _batched("t_z", t_z, (k, h, w), dt, b)
+    tn, stn = _batched("t_normals", t_normals if normals is not None else None, (k, 3, h, w), dt,
+                       b)
+    if t_params is None:
+        t_params = np.broadcast_to(np.zeros((k, NPARAM), dtype=dt), (b, k, NPARAM))
+    tp, stp = _batched("t_params", t_params, (k, NPARAM), dt, b)
+    ao = np.empty((b, h, w), dtype=dt)
+    t_ao = np.empty((b, k, h, w), dtype=dt)
+    _check(lib, getattr(lib, f"hdao_jvp_{_suffix(dt)}")(
+        cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), k, Strides(stz, stn, 0, stp),
+        _ptr(tz), _ptr(tn), _ptr(tp), _ptr(ao), _ptr(t_ao)))
+    return ao, t_ao
+
+
+def vjp(cfg: NativeConfig, z, params, g, normals=None, mask=None, need_z: bool = True,
+        need_normals: bool = True, need_params: bool = True):
+    """(g_z (B, H, W), g_normals (B, 3, H, W), g_params (B, 6)) for the cotangent g (B, H, W);
+    None for an output not needed (g_normals None without normals)."""
+    lib = load()
+    dt, b, (z, n, m, p), s = _operands(cfg, z, params, normals, mask)
+    h, w = cfg.h, cfg.w
+    g = np.ascontiguousarray(np.broadcast_to(np.asarray(g, dtype=dt), (b, h, w)))
+    if np.asarray(g).dtype != dt:
+        raise DTypeError(f"g: expected {np.dtype(dt).name}")
+    gz = np.empty((b, h, w), dtype=dt) if need_z else None
+    gn = np.empty((b, 3, h, w), dtype=dt) if need_normals and normals is not None else None
+    gp = np.empty((b, NPARAM), dtype=dt) if need_params else None
+    _check(lib, getattr(lib, f"hdao_vjp_{_suffix(dt)}")(
+        cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(g), _ptr(gz), _ptr(gn),
+        _ptr(gp)))
+    return gz, gn, gp
+
+
+def exp(x: np.ndarray) -> np.ndarray:
+    """The kernel's vectorised exp (tests of its accuracy; the benchmark's bound)."""
+    x = np.ascontiguousarray(x)
+    dt = _dtype(x)
+    y = np.empty_like(x)
+    getattr(load(), f"hdao_exp_{_suffix(dt)}")(_ptr(x), _ptr(y), x.size)
+    return y
