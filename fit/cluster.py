@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -163,10 +164,15 @@ def connect(address: str | None) -> Iterator[Engine | None]:
     if opened:
         kwargs: dict[str, Any] = dict(logging_level="error", log_to_driver=False)
         try:
-            if address == "local":
-                ray.init(include_dashboard=False, **kwargs)
-            else:
-                ray.init(address=address, **kwargs)
+            with warnings.catch_warnings():
+                # Ray starts its processes with fork + exec, which JAX's fork warning cannot
+                # tell from a bare fork
+                warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called",
+                                        category=RuntimeWarning)
+                if address == "local":
+                    ray.init(include_dashboard=False, **kwargs)
+                else:
+                    ray.init(address=address, **kwargs)
         except Exception as exc:  # ConnectionError, RuntimeError, grpc errors
             first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise ClusterError(f"cannot join the Ray cluster at {address}: {first}") from None
@@ -222,7 +228,7 @@ def run_record(meta: dict[str, Any]) -> dict[str, Any]:
 
 def render_views(
     requests: Sequence[RenderRequest],
-    cache_dir: str | os.PathLike[str],
+    cache_dir: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
     *,
     engine: Engine | None = None,
     force: bool = False,
@@ -230,20 +236,23 @@ def render_views(
 ) -> list[Any]:
     """Every request through the cache, in order: reused when the cache holds it, else
     rendered here (``engine=None``) or as one Ray task each, stored as each one finishes.
-    Returns the G-buffers; each ``meta`` has ``cached`` and ``node``."""
+    ``cache_dir`` is one folder, or one per request. Returns the G-buffers; each ``meta`` has
+    ``cached`` and ``node``."""
     from . import _mitsuba, groundtruth
     from ._gbuffer import GBuffer
     from .exr import read_exr
 
+    dirs = ([cache_dir] * len(requests) if isinstance(cache_dir, (str, os.PathLike))
+            else list(cache_dir))
     if engine is None:
         return [groundtruth.render_cached(r.scene, r.view, r.resolution, r.spp, r.radius,
-                                          r.seed, cache_dir, force=force, progress=progress)
-                for r in requests]
+                                          r.seed, d, force=force, progress=progress)
+                for r, d in zip(requests, dirs, strict=True)]
     out: list[Any] = [None] * len(requests)
     todo = []
-    for i, r in enumerate(requests):
+    for i, (r, d) in enumerate(zip(requests, dirs, strict=True)):
         hit = None if force else groundtruth.load_cached(r.scene, r.view, r.resolution, r.spp,
-                                                         r.radius, r.seed, cache_dir)
+                                                         r.radius, r.seed, d)
         if hit is not None:
             hit.meta["cached"] = True
             out[i] = hit
@@ -256,9 +265,9 @@ def render_views(
                        desc="ground truth (Ray)", progress=progress)
     with contextlib.closing(tasks):
         for k, (exr, meta) in tasks:
-            r = requests[todo[k]]
-            side = groundtruth.store(exr, meta, r.scene, r.view, cache_dir)
-            exr_path, _ = groundtruth.cache_paths(r.scene, r.view, cache_dir)
+            r, d = requests[todo[k]], dirs[todo[k]]
+            side = groundtruth.store(exr, meta, r.scene, r.view, d)
+            exr_path, _ = groundtruth.cache_paths(r.scene, r.view, d)
             out[todo[k]] = GBuffer.from_channels(read_exr(exr_path), {**side, "cached": False})
     return out
 
