@@ -43,6 +43,69 @@ class Planes:
     zn_c: Any = None  # normal-offset centre Z
     zn_pad: Any = None
 
+    @classmethod
+    def of(cls, pad: int, zc, z_pad, fin_pad, zn_c=None, zn_pad=None) -> Planes:
+        return cls(h=zc.shape[-2], w=zc.shape[-1], pad=pad, zc=zc, z_pad=z_pad,
+                   fin_pad=fin_pad, zn_c=zn_c, zn_pad=zn_pad)
+
+    def arrays(self) -> tuple:
+        """(zc, z_pad, fin_pad, zn_c, zn_pad): what the fast gather loops take."""
+        return (self.zc, self.z_pad, self.fin_pad, self.zn_c, self.zn_pad)
+
+    def read(self, ops):
+        """`read(x_pad, dx, dy)`: the (h, w) view of a padded plane at offset (dx, dy)."""
+        return lambda x_pad, dx, dy: ops.window(x_pad, self.pad, dx, dy, self.h, self.w)
+
+
+def depth_paths(zc, z_pad, zn_c=None, zn_pad=None) -> list:
+    """The depth planes a gather tests, as (centre, padded samples): camera Z, then (with
+    normals) the normal-offset Z."""
+    return [(zc, z_pad)] if zn_pad is None else [(zc, z_pad), (zn_c, zn_pad)]
+
+
+def gather_lanes(read, fin_pad, paths, rx, ry, weights):
+    """The lanes of the gather whose quad is at r = (rx, ry): the one definition of its addressing.
+
+    Lane (lx, ly) reads r + (lx, ly); its twin -(r + (lx, ly)) is lane (1 - lx, 1 - ly) of the
+    mirrored quad whose top-left is -(r + (1, 1)). Yields per lane (oa, ob, c, samples): the
+    offsets of the sample and of its twin, c = fin(oa) fin(ob) weight (0 when either is sky),
+    and per depth path (`depth_paths`) samples[k] = (centre, sample, twin sample).
+    `read(x_pad, dx, dy)` gives the shifted view of a padded plane: 2-D windows or slices of a
+    flat frame. The lanes are views rather than a stacked array: stacking materialises copies,
+    while views fuse into one loop (XLA, inductor). All views are taken before the arithmetic,
+    plane by plane, which fixes the order autodiff sums the samples' cotangents in.
+    """
+    offsets = [((rx + lx, ry + ly), (-rx - lx, -ry - ly)) for lx, ly in LANES]
+
+    def views(x_pad):
+        return [read(x_pad, *oa) for oa, _ in offsets], [read(x_pad, *ob) for _, ob in offsets]
+
+    fa, fb = views(fin_pad)
+    sampled = [(cen, *views(img)) for cen, img in paths]
+    for i, (oa, ob) in enumerate(offsets):
+        c = (fa[i] * fb[i]) * weights[i]
+        yield oa, ob, c, [(cen, sa[i], sb[i]) for cen, sa, sb in sampled]
+
+
+def pair_tangents(read, t_centre, t_pad, oa, ob):
+    """Tangents of a lane's (dA, dB) from those of the centre plane and of the padded samples
+    (None: zero)."""
+    tc = 0.0 if t_centre is None else t_centre
+    if t_pad is None:
+        return tc - 0.0, tc - 0.0
+    return tc - read(t_pad, *oa), tc - read(t_pad, *ob)
+
+
+def gather_sum(read, fin_pad, paths, rx, ry, weights, pair, acc=0.0):
+    """acc + one gather's weighted valleys: per lane, c times the sum over depth paths of
+    pair(centre, sample, twin sample)."""
+    for _, _, c, samples in gather_lanes(read, fin_pad, paths, rx, ry, weights):
+        v = pair(*samples[0])
+        for s in samples[1:]:
+            v = v + pair(*s)
+        acc = acc + v * c
+    return acc
+
 
 def _pass(ops, d, accept, reject, soft):
     """accept < d < reject, hard (0/1) or as a product of two sigmoids."""
@@ -52,39 +115,22 @@ def _pass(ops, d, accept, reject, soft):
     return ops.sigmoid((d - accept) * inv_acc) * ops.sigmoid((reject - d) * inv_rej)
 
 
+def twin_pass(ops, accept, reject, soft):
+    """The valley test of a twin pair as the shader writes it: pass(c - a) * pass(c - b), for
+    the centre c, the sample a and its twin b."""
+
+    def pair(cen, sa, sb):
+        return _pass(ops, cen - sa, accept, reject, soft) * _pass(ops, cen - sb, accept, reject,
+                                                                  soft)
+
+    return pair
+
+
 def gather_term(ops, pl: Planes, rx, ry, weights, accept, reject, soft):
-    """Weighted valleys of one gather: the quad at r and its mirror, lanes x, y, z, w together.
-
-    Lane (lx, ly) reads r + (lx, ly); its twin -(r + (lx, ly)) is lane (1 - lx, 1 - ly) of the
-    mirrored quad whose top-left is -(r + (1, 1)). The lanes are a 4-tuple of views rather than a
-    stacked array: stacking materialises copies, while views fuse into one loop (XLA, inductor).
-    """
-    h, w, p = pl.h, pl.w, pl.pad
-
-    def lanes(x_pad):
-        # The quad at r and its mirror at -(r + (1, 1)), lane by lane; each lane is one shifted
-        # view of the padded image (no copy of the quad is made).
-        a = [ops.window(x_pad, p, rx + lx, ry + ly, h, w) for lx, ly in LANES]
-        b = [ops.window(x_pad, p, -rx - lx, -ry - ly, h, w) for lx, ly in LANES]
-        return a, b
-
-    fa, fb = lanes(pl.fin_pad)
-    za, zb = lanes(pl.z_pad)
-    if pl.zn_pad is not None:
-        na, nb = lanes(pl.zn_pad)
-    out = 0.0
-    for i in range(len(LANES)):
-        zc = pl.zc
-        v = _pass(ops, zc - za[i], accept, reject, soft) * _pass(
-            ops, zc - zb[i], accept, reject, soft
-        )
-        if pl.zn_pad is not None:
-            znc = pl.zn_c
-            v = v + _pass(ops, znc - na[i], accept, reject, soft) * _pass(
-                ops, znc - nb[i], accept, reject, soft
-            )
-        out = out + v * (fa[i] * fb[i]) * weights[i]
-    return out
+    """Weighted valleys of one gather: the quad at r and its mirror, lanes x, y, z, w together."""
+    paths = depth_paths(pl.zc, pl.z_pad, pl.zn_c, pl.zn_pad)
+    return gather_sum(pl.read(ops), pl.fin_pad, paths, rx, ry, weights,
+                      twin_pass(ops, accept, reject, soft))
 
 
 # --- The soft twin pair in closed form: the fast paths' forward and derivative arithmetic ----

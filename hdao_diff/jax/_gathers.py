@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
 
 from .. import _kernel
-from .._pattern import LANES, Recipe
+from .._pattern import Recipe
 from . import _ops
 
 
@@ -51,14 +51,12 @@ def gather_loop(ops, pl: _kernel.Planes, rec: Recipe, accept, reject, soft):
     del ops
     if soft is None:
         return _scan(pl, rec, accept, reject, None)
-    return _soft(rec, pl.zc, pl.z_pad, pl.fin_pad, pl.zn_c, pl.zn_pad, accept, reject, *soft)
+    return _soft(rec, *pl.arrays(), accept, reject, *soft)
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _soft(rec, zc, zp, fp, znc, znp, a, r, ia, ir):
-    pl = _kernel.Planes(h=zc.shape[-2], w=zc.shape[-1], pad=rec.pad, zc=zc, z_pad=zp,
-                        fin_pad=fp, zn_c=znc, zn_pad=znp)
-    return _scan(pl, rec, a, r, (ia, ir))
+    return _scan(_kernel.Planes.of(rec.pad, zc, zp, fp, znc, znp), rec, a, r, (ia, ir))
 
 
 def _jvp(rec, primals, tangents):
@@ -66,32 +64,25 @@ def _jvp(rec, primals, tangents):
     tzc, tzp, _, tznc, tznp, ta, tr, tia, tir = (
         None if isinstance(t, SymbolicZero) else t for t in tangents
     )
-    h, w, p = zc.shape[-2], zc.shape[-1], rec.pad
-    paths = [(zc, zp, tzc, tzp)]
-    if znp is not None:
-        paths.append((znc, znp, tznc, tznp))
+    paths = _kernel.depth_paths(zc, zp, znc, znp)
+    tangents = ((tzc, tzp), (tznc, tznp))[: len(paths)]  # per path: of the centre, the samples
     # parameter terms: which of a, r, ia, ir move, and their per-pixel coefficient's factor
     par = [(k, s) for k, (t, s) in enumerate(zip((ta, tr, tia, tir), (-ia, ir, 1.0, 1.0),
                                                  strict=True)) if t is not None]
     zero = jnp.zeros_like(zc)
-
-    def win(x, dx, dy):
-        return _ops.window(x, p, dx, dy, h, w)
+    win = _kernel.Planes.of(rec.pad, zc, zp, fp).read(_ops)
 
     def body(carry, xs):
         occ, t, coef = carry
         (rx, ry), wts = xs
         coef = list(coef)
-        for i, (lx, ly) in enumerate(LANES):
-            oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
-            c = (win(fp, *oa) * win(fp, *ob)) * wts[i]
-            for cen, img, tc, ti in paths:
-                dA, dB = cen - win(img, *oa), cen - win(img, *ob)
+        for oa, ob, c, samples in _kernel.gather_lanes(win, fp, paths, rx, ry, wts):
+            for (cen, sa, sb), (tc, ti) in zip(samples, tangents, strict=True):
+                dA, dB = cen - sa, cen - sb
                 v, gA, gB, *g = _kernel.pair_grads_sigmoid(_ops, c, dA, dB, a, r, ia, ir)
                 occ = occ + c * v
                 if tc is not None or ti is not None:
-                    tA = (0.0 if tc is None else tc) - (0.0 if ti is None else win(ti, *oa))
-                    tB = (0.0 if tc is None else tc) - (0.0 if ti is None else win(ti, *ob))
+                    tA, tB = _kernel.pair_tangents(win, tc, ti, oa, ob)
                     t = t + gA * tA + gB * tB
                 for j, (k, _) in enumerate(par):
                     coef[j] = coef[j] + g[k]

@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 
 from .. import _kernel
-from .._pattern import LANES, Recipe
+from .._pattern import Recipe
 from . import _ops
 
 #: Images smaller than this run eagerly under "auto": kernel launches, not arithmetic, dominate.
@@ -82,35 +82,28 @@ def _start(p, wp, dx, dy):
     return p + (p + dy) * wp + dx
 
 
-def _shifted(x_ext, p, wp, n, dx, dy):
-    """The domain shifted by (dx, dy), read from a flat padded plane (`_Frame.ext`)."""
-    start = _start(p, wp, dx, dy)
-    return x_ext[..., start : start + n]
+def _reader(p, wp, n):
+    """`read(x_ext, dx, dy)` for `_kernel.gather_lanes`: the domain shifted by (dx, dy), read from
+    a flat padded plane (`_Frame.ext`)."""
+
+    def read(x_ext, dx, dy):
+        start = _start(p, wp, dx, dy)
+        return x_ext[..., start : start + n]
+
+    return read
 
 
 def _fwd_gather(occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p, wp, cut):
     """occ + this gather's weighted valleys, on flat frames (see `_Frame`); hard when ia is
     None. Offsets carry `_BIAS`."""
-    rx, ry = bx - _BIAS, by - _BIAS
-    n = zc.shape[-1]
 
-    def hard(d):
-        return ((d > a) & (d < r)).to(d.dtype)
+    def soft(cen, sa, sb):
+        return _kernel.pair_value(_ops, cen - sa, cen - sb, a, r, ia, ir, cut)
 
-    def pair(cen, img, oa, ob):
-        da, db = cen - _shifted(img, p, wp, n, *oa), cen - _shifted(img, p, wp, n, *ob)
-        if ia is None:
-            return hard(da) * hard(db)
-        return _kernel.pair_value(_ops, da, db, a, r, ia, ir, cut)
-
-    for i, (lx, ly) in enumerate(LANES):
-        oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
-        v = pair(zc, zp, oa, ob)
-        if znp is not None:
-            v = v + pair(znc, znp, oa, ob)
-        fin = _shifted(fp, p, wp, n, *oa) * _shifted(fp, p, wp, n, *ob)
-        occ = occ + v * fin * wts[i]
-    return occ
+    pair = _kernel.twin_pass(_ops, a, r, None) if ia is None else soft
+    paths = _kernel.depth_paths(zc, zp, znc, znp)
+    return _kernel.gather_sum(_reader(p, wp, zc.shape[-1]), fp, paths, bx - _BIAS, by - _BIAS,
+                              wts, pair, occ)
 
 
 def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p,
@@ -129,14 +122,15 @@ def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir
         start = _start(p, wp, dx, dy)
         return F.pad(g, (start, ln - start - n))
 
-    paths = [(zc, zp)] if znp is None else [(zc, zp), (znc, znp)]
     outs = [[gzc, gzp], [gznc, gznp]]
-    for i, (lx, ly) in enumerate(LANES):
-        oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
-        c = G * (_shifted(fp, p, wp, n, *oa) * _shifted(fp, p, wp, n, *ob)) * wts[i]
-        for k, (cen, img) in enumerate(paths):
-            dA, dB = cen - _shifted(img, p, wp, n, *oa), cen - _shifted(img, p, wp, n, *ob)
-            _, gA, gB, g_a, g_r, g_ia, g_ir = _kernel.pair_grads(_ops, c, dA, dB, a, r, ia, ir, cut)
+    lanes = _kernel.gather_lanes(_reader(p, wp, n), fp, _kernel.depth_paths(zc, zp, znc, znp),
+                                 rx, ry, wts)
+    for oa, ob, c, samples in lanes:
+        gc = G * c
+        for k, (cen, sa, sb) in enumerate(samples):
+            dA, dB = cen - sa, cen - sb
+            _, gA, gB, g_a, g_r, g_ia, g_ir = _kernel.pair_grads(_ops, gc, dA, dB, a, r, ia, ir,
+                                                                 cut)
             outs[k][0] = outs[k][0] + (gA + gB)
             outs[k][1] = outs[k][1] - scatter(gA, *oa) - scatter(gB, *ob)
             s_a, s_r, s_ia, s_ir = s_a + g_a, s_r + g_r, s_ia + g_ia, s_ir + g_ir
@@ -208,23 +202,19 @@ def _run(impl, fn, args):
 def _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp, tpar, wts, rx, ry, p,
                 cut):
     """t + this soft gather's tangent, for tangents of the planes and tpar = (a, r, ia, ir)."""
-    h, w = zc.shape[-2], zc.shape[-1]
 
     def tg(x):  # an absent tangent is zero
         return 0.0 if x is None else x
 
     ta, tr, tia, tir = (tg(x) for x in tpar)
-    for i, (lx, ly) in enumerate(LANES):
-        oa, ob = (rx + lx, ry + ly), (-rx - lx, -ry - ly)
-        c = (_ops.window(fp, p, *oa, h, w) * _ops.window(fp, p, *ob, h, w)) * wts[i]
-        paths = [(zc, zp, tzc, tzp)]
-        if znp is not None:
-            paths.append((znc, znp, tznc, tznp))
-        for cen, img, tc, ti in paths:
-            dA, dB = cen - _ops.window(img, p, *oa, h, w), cen - _ops.window(img, p, *ob, h, w)
+    read = _kernel.Planes.of(p, zc, zp, fp).read(_ops)
+    tangents = ((tzc, tzp), (tznc, tznp))  # per depth path: of the centre, of the samples
+    lanes = _kernel.gather_lanes(read, fp, _kernel.depth_paths(zc, zp, znc, znp), rx, ry, wts)
+    for oa, ob, c, samples in lanes:
+        for (cen, sa, sb), (tc, ti) in zip(samples, tangents[: len(samples)], strict=True):
+            dA, dB = cen - sa, cen - sb
             _, gA, gB, g_a, g_r, g_ia, g_ir = _kernel.pair_grads(_ops, c, dA, dB, a, r, ia, ir, cut)
-            tA = tg(tc) - (0.0 if ti is None else _ops.window(ti, p, *oa, h, w))
-            tB = tg(tc) - (0.0 if ti is None else _ops.window(ti, p, *ob, h, w))
+            tA, tB = _kernel.pair_tangents(read, tc, ti, oa, ob)
             t = t + gA * tA + gB * tB + g_a * (-ia * ta) + g_r * (ir * tr) + g_ia * tia + g_ir * tir
     return t
 
@@ -290,11 +280,8 @@ class _Gathers(torch.autograd.Function):
 def _plain_backward(rec, G, zc, zp, fp, znc, znp, a, r, ia, ir):
     """Double-backward route: the shared kernel's loop under autograd, with create_graph."""
     inputs = (zc, zp, fp, znc, znp, a, r, ia, ir)
-    pl = _kernel.Planes(h=zc.shape[-2], w=zc.shape[-1], pad=rec.pad, zc=zc, z_pad=zp,
-                        fin_pad=fp, zn_c=znc, zn_pad=znp)
-    occ = 0.0
-    for g, (rx, ry) in enumerate(rec.gathers):
-        occ = occ + _kernel.gather_term(_ops, pl, rx, ry, rec.weights[g], a, r, (ia, ir))
+    pl = _kernel.Planes.of(rec.pad, zc, zp, fp, znc, znp)
+    occ = _kernel.plain_gather_loop(_ops, pl, rec, a, r, (ia, ir))
     idx = [i for i, x in enumerate(inputs) if isinstance(x, torch.Tensor) and x.requires_grad]
     got = torch.autograd.grad(occ, [inputs[i] for i in idx], G, create_graph=True,
                               allow_unused=True)
@@ -311,7 +298,7 @@ def gather_loop(ops, pl: _kernel.Planes, rec: Recipe, accept, reject, soft):
         # autograd.Function with a custom jvp, and inductor fuses the plain loop itself.
         return _kernel.plain_gather_loop(ops, pl, rec, accept, reject, soft)
     ia, ir = soft if soft is not None else (None, None)
-    args = (pl.zc, pl.z_pad, pl.fin_pad, pl.zn_c, pl.zn_pad, accept, reject, ia, ir)
+    args = (*pl.arrays(), accept, reject, ia, ir)
     if soft is None:  # the hard test has zero derivatives: no graph, no tangents
         args = tuple(x.detach() if isinstance(x, torch.Tensor) else x for x in args)
         with torch.no_grad():
