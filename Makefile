@@ -50,6 +50,11 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -q
 
+# The edit loop: everything but the tests marked slow (Mitsuba renders, fits, notebooks).
+.PHONY: test-fast
+test-fast: setup
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -q -m "not slow"
+
 lint: setup
 	$(BIN)/ruff check .
 

@@ -54,6 +54,7 @@ def _reference(z, normals=None, mask=None):
     return np.asarray(hdj.hdao(z, **TRUE, quality=2, kernel_scale=KS, **kw))
 
 
+@pytest.mark.slow  # fits
 @pytest.mark.parametrize("kind", ["linear", "hardware", "reversed"])
 def test_own_buffer_fit_all_encodings(tmp_path, kind):
     z, n = _scene()
@@ -138,6 +139,7 @@ def test_hlsl_parses_as_five_constants_and_scale_formula():
     assert "crevices" in text and "256x192" in text
 
 
+@pytest.mark.slow  # fits
 def test_vmapped_per_scene_equals_sequential():
     def target(z, p):
         ao = np.asarray(hdj.hdao(z, **p, quality=2, kernel_scale=KS), np.float32)

@@ -11,12 +11,8 @@ import functools
 import numpy as np
 import pytest
 
-try:
-    from tests.helpers import reference as ref
-    from tests.helpers import scenes
-except ImportError:  # tests/ is not a package: pytest put tests/ itself on sys.path
-    from helpers import reference as ref
-    from helpers import scenes
+from tests.helpers import reference as ref
+from tests.helpers import scenes
 
 HARD_ATOL = 1e-12
 SOFT_ATOL = 1e-10
@@ -170,25 +166,6 @@ def _inputs(case: str):
 
 # --------------------------------------------------------------------------------------------
 # Backends
-
-
-@pytest.fixture(scope="module")
-def hdt():
-    pytest.importorskip("torch")
-    import hdao_diff.torch as hdt
-
-    return hdt
-
-
-@pytest.fixture(scope="module")
-def hdj():
-    jax = pytest.importorskip("jax")
-    previous = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    import hdao_diff.jax as hdj
-
-    yield hdj
-    jax.config.update("jax_enable_x64", previous)
 
 
 def run_torch(hdt, z, normals=None, mask=None, **kw) -> np.ndarray:

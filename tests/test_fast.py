@@ -13,17 +13,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-try:
-    from tests.helpers import scenes
-except ImportError:  # tests/ is not a package: pytest put tests/ itself on sys.path
-    from helpers import scenes
-
 from hdao_diff._pattern import recipe
+from tests.helpers import scenes
 
 # torch's own JVP decompositions and inductor still call the deprecated torch.jit.script.
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script:DeprecationWarning")
 
-ATOL = 1e-6
+#: float64: the fast and plain paths differ only in summation order, a few 1e-15 of an array's
+#: largest magnitude (gradients w.r.t. short normals reach 1e13); compared relative to it.
+TOL = 1e-12
 PARAMS = (0.07, 0.00312, 2.14, 0.3, 0.9)  # reject, accept, intensity, normal_scale, angle
 
 
@@ -49,7 +47,8 @@ def _close(a, b, what):
     a, b = np.asarray(a), np.asarray(b)
     assert a.shape == b.shape, what
     assert np.all(np.isfinite(a)), what
-    np.testing.assert_allclose(a, b, rtol=1e-9, atol=ATOL, err_msg=what)
+    scale = max(1.0, float(np.abs(b).max()))
+    np.testing.assert_allclose(a / scale, b / scale, rtol=0, atol=TOL, err_msg=what)
 
 
 # --------------------------------------------------------------------------------------------
@@ -227,12 +226,8 @@ def test_torch_compiled_path_matches(torch, monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def jax():
-    jax = pytest.importorskip("jax")
-    previous = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield jax
-    jax.config.update("jax_enable_x64", previous)
+def jax(jax_x64):
+    return jax_x64
 
 
 def _jax_fns(jax, q, ks, normals, mask, t):

@@ -16,6 +16,8 @@ from fit.solve import fit, grid_search, kernel_scale_candidates  # noqa: E402
 from hdao_diff import DEFAULTS, Effects  # noqa: E402
 from tests.helpers import scenes  # noqa: E402
 
+pytestmark = pytest.mark.slow  # fits
+
 KS = (1.5, 1.5)
 TRUE = {"reject_radius": 0.35, "accept_radius": 0.004, "intensity": 3.0}
 

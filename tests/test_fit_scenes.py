@@ -13,7 +13,7 @@ from fit.app import scene_problem  # noqa: E402
 from fit.scenes import BUILTIN  # noqa: E402
 from fit.solve import fit  # noqa: E402
 
-pytestmark = pytest.mark.xdist_group("mitsuba")
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mitsuba")]  # renders and fits
 
 
 @pytest.mark.parametrize("scene", BUILTIN)

@@ -14,12 +14,8 @@ import functools
 import numpy as np
 import pytest
 
-try:
-    from tests.helpers import reference as ref
-    from tests.helpers import scenes
-except ImportError:  # tests/ is not a package: pytest put tests/ itself on sys.path
-    from helpers import reference as ref
-    from helpers import scenes
+from tests.helpers import reference as ref
+from tests.helpers import scenes
 
 torch = pytest.importorskip("torch")
 jax = pytest.importorskip("jax")
@@ -33,16 +29,6 @@ NAMES = tuple(P)
 T = 0.5
 KS = (1.0, 1.0)
 H, W = 6, 7
-
-
-@pytest.fixture(scope="module")
-def hdj():
-    previous = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    import hdao_diff.jax as hdj
-
-    yield hdj
-    jax.config.update("jax_enable_x64", previous)
 
 
 @functools.cache

@@ -20,7 +20,7 @@ from fit.exr import read_exr
 from fit.scenes import Scene, View, box, get_scene, quad
 from hdao_diff._pattern import MSAA_POSITIONS
 
-pytestmark = pytest.mark.xdist_group("mitsuba")
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mitsuba")]  # renders
 
 
 # --------------------------------------------------------------------------------- helpers

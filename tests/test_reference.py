@@ -12,47 +12,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-try:
-    from tests.helpers import reference as ref
-    from tests.helpers import scenes
-except ImportError:  # tests/ is not a package: pytest put tests/ itself on sys.path
-    from helpers import reference as ref
-    from helpers import scenes
-
 from hdao_diff import _pattern
+from tests.helpers import reference as ref
+from tests.helpers import scenes
 
 # --------------------------------------------------------------------------------------------
-# Tables, transcribed from the spec's text.
+# Tables, parsed from the spec's own text (tests/helpers/spec_tables.md, a verbatim excerpt).
 
-SPEC_RINGS = [
-    "(1,-1) (0,1)",
-    "(0,3) (2,1) (3,-1) (1,-3)",
-    "(1,-5) (3,-3) (5,-1) (4,1) (2,3) (0,5)",
-    "(0,7) (2,5) (4,3) (6,1) (7,-1) (5,-3) (3,-5) (1,-7)",
-]
-SPEC_WEIGHTS = """
-1 | (1,-1) | 1.00000 0.50000 0.44721 0.70711
-1 | (0,1) | 0.50000 0.44721 0.70711 1.00000
-2 | (0,3) | 0.30000 0.29104 0.37947 0.40000
-2 | (2,1) | 0.42426 0.33282 0.37947 0.53666
-2 | (3,-1) | 0.40000 0.30000 0.29104 0.37947
-2 | (1,-3) | 0.53666 0.42426 0.33282 0.37947
-3 | (1,-5) | 0.31530 0.29069 0.24140 0.25495
-3 | (3,-3) | 0.36056 0.29069 0.26000 0.30641
-3 | (5,-1) | 0.26000 0.21667 0.21372 0.25495
-3 | (4,1) | 0.29069 0.24140 0.25495 0.31530
-3 | (2,3) | 0.29069 0.26000 0.30641 0.36056
-3 | (0,5) | 0.21667 0.21372 0.25495 0.26000
-4 | (0,7) | 0.17500 0.17365 0.19799 0.20000
-4 | (2,5) | 0.22136 0.20870 0.24010 0.25997
-4 | (4,3) | 0.24749 0.21864 0.24010 0.28000
-4 | (6,1) | 0.22136 0.19230 0.19799 0.23016
-4 | (7,-1) | 0.20000 0.17500 0.17365 0.19799
-4 | (5,-3) | 0.25997 0.22136 0.20870 0.24010
-4 | (3,-5) | 0.28000 0.24749 0.21864 0.24010
-4 | (1,-7) | 0.23016 0.22136 0.19230 0.19799
-"""
-SPEC_TOTALS = (5.30864, 11.39610, 17.92677, 24.93639)
+SPEC_TEXT = (Path(__file__).parent / "helpers" / "spec_tables.md").read_text(encoding="utf-8")
+#: "ring | offsets" rows of the rings table
+SPEC_RINGS = [t.strip() for _, t in
+              re.findall(r"^\| ([1-4]) \| ((?:\(-?\d+,-?\d+\) ?)+)\|$", SPEC_TEXT, re.M)]
+#: "ring | offset | four weights" rows of the weights table
+SPEC_WEIGHTS = "\n".join(
+    " | ".join(r)
+    for r in re.findall(r"^\| ([1-4]) \| (\(-?\d+,-?\d+\)) \| ([\d. ]+) \|$", SPEC_TEXT, re.M)
+)
+SPEC_TOTALS = tuple(float(t) for t in re.search(
+    r"gathers used: ([\d.]+), ([\d.]+),\s+([\d.]+), ([\d.]+) for quality", SPEC_TEXT).groups())
 RING_F = (1.0, 1.2, 1.3, 1.4)
 
 
@@ -83,18 +60,17 @@ def test_lanes_and_normal_pairs_match_spec():
     ]
 
 
-def test_transcription_matches_spec_file():
-    """The tables above against the spec's own markdown, where the shared spec is present."""
-    spec = Path(__file__).resolve().parents[2] / "shared" / "HDAO_SPEC.md"
-    if not spec.exists():
-        pytest.skip(f"{spec} not present")
-    text = spec.read_text()
-    ring_rows = re.findall(r"^\| ([1-4]) \| ((?:\(-?\d+,-?\d+\) ?)+)\|$", text, re.M)
-    assert [t.strip() for _, t in ring_rows] == SPEC_RINGS
-    weight_rows = re.findall(r"^\| ([1-4]) \| (\(-?\d+,-?\d+\)) \| ([\d. ]+) \|$", text, re.M)
-    assert [" | ".join(r) for r in weight_rows] == SPEC_WEIGHTS.strip().splitlines()
-    for total in SPEC_TOTALS:
-        assert f"{total:.5f}" in text
+def test_spec_tables_parse_whole():
+    """The excerpt parses into the whole pattern: 4 rings of 2, 4, 6, 8 gathers, one weights
+    row per gather in ring order, and four increasing totals."""
+    rings = [_parse_offsets(t) for t in SPEC_RINGS]
+    assert [len(r) for r in rings] == [2, 4, 6, 8]
+    rows = [r.split(" | ") for r in SPEC_WEIGHTS.splitlines()]
+    assert [(int(q), _parse_offsets(o)[0]) for q, o, _ in rows] == [
+        (q + 1, o) for q, ring in enumerate(rings) for o in ring
+    ]
+    assert all(len(w.split()) == 4 for _, _, w in rows)
+    assert len(SPEC_TOTALS) == 4 and list(SPEC_TOTALS) == sorted(SPEC_TOTALS)
 
 
 def test_weights_match_spec_table():

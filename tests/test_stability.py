@@ -16,12 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-try:
-    from tests.helpers import reference as ref
-    from tests.helpers import scenes
-except ImportError:  # tests/ is not a package: pytest put tests/ itself on sys.path
-    from helpers import reference as ref
-    from helpers import scenes
+from tests.helpers import reference as ref
+from tests.helpers import scenes
 
 torch = pytest.importorskip("torch")
 jax = pytest.importorskip("jax")
@@ -34,12 +30,7 @@ PN = dict(normal_scale=0.3, accept_angle=0.98)
 KS = (1.0, 1.0)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def x64():
-    previous = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", previous)
+pytestmark = pytest.mark.usefixtures("jax_x64")
 
 
 def _hdj():

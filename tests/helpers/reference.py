@@ -1,4 +1,5 @@
-"""A slow, obviously-correct NumPy/Python reference of HDAO (../shared/HDAO_SPEC.md).
+"""A slow, obviously-correct NumPy/Python reference of HDAO (the HDAO spec; its pattern tables
+are quoted in tests/helpers/spec_tables.md).
 
 Written independently of the operator: only the constant tables come from `hdao_diff._pattern`
 (checked against the spec's text in tests/test_reference.py); rounding, lane/twin addressing,
