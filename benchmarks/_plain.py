@@ -7,7 +7,7 @@ it eagerly; JAX under `jit`, fully unrolled (XLA fuses the forward, not the back
 
 from __future__ import annotations
 
-from hdao_diff._pattern import LANES, recipe
+from hdao_diff.pattern import LANES, recipe
 
 
 def _loop(xp, sigmoid, pad, z, rec, reject, accept, intensity, temperature):

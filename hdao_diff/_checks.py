@@ -50,3 +50,9 @@ def same_size(name: str, shape: tuple[int, ...], ref_name: str, ref: tuple[int, 
 def compute_dtype_name(dtype_name: str) -> str:
     """float64 stays float64; every other float (float16, bfloat16, float32) computes in float32."""
     return "float64" if dtype_name == "float64" else "float32"
+
+
+def check_array(name: str, x: object, ops) -> None:
+    """x is an array of the backend `ops` (`ops.is_array`; `ops.ARRAY` says which)."""
+    if not ops.is_array(x):
+        raise ShapeError(f"{name}: expected {ops.ARRAY}, got {type(x).__name__}")

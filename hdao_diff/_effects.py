@@ -41,7 +41,3 @@ class Effects:
         if self.msaa:
             out.append(f"msaa{self.msaa}")
         return out
-
-    @classmethod
-    def from_inputs(cls, normals: object = None, mask: object = None) -> Effects:
-        return cls(normals=normals is not None, mask=mask is not None)

@@ -1,4 +1,4 @@
-"""Parameter names, the sample's defaults, validation, soft-test temperatures, reparameterisation.
+"""The parameters: names, the sample's defaults, valid ranges and the soft tests' temperatures.
 
 Framework-free: functions that compute on arrays take the array namespace (`torch` or
 `jax.numpy`) as `xp`, so both backends share one definition.
@@ -7,7 +7,6 @@ Framework-free: functions that compute on arrays take the array namespace (`torc
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from typing import Any
 
 from ._errors import ParameterError
@@ -43,6 +42,23 @@ ANGLE_FLOOR = 1e-3  # normal-test temperature is T * max(1 - accept_angle, ANGLE
 GATE_CENTRE = 0.375  # soft normal gate: s lies in {0} or [0.75, 4]; centre between them
 
 
+#: Valid values of each parameter besides being finite: (lowest, highest, lowest excluded, what).
+RANGES: dict[str, tuple[float, float, bool, str]] = {
+    "reject_radius": (0.0, math.inf, True, "> 0"),
+    "accept_radius": (0.0, math.inf, False, ">= 0"),
+    "intensity": (0.0, math.inf, False, ">= 0"),
+    "normal_scale": (-math.inf, math.inf, False, "a finite value"),
+    "accept_angle": (-1.0, 1.0, False, "a cosine in [-1, 1]"),
+}
+
+
+def in_range(name: str, v: Any) -> Any:
+    """Whether v (a float, or an array: then element-wise) is a valid value of `name`."""
+    lo, hi, lo_open, _ = RANGES[name]
+    above = (v > lo) if lo_open else (v >= lo)
+    return above & (v <= hi) & (v - v == 0)  # v - v == 0: finite (inf - inf and NaN are NaN)
+
+
 def check_param_value(name: str, value: float) -> float:
     """Validate one concrete parameter value; returns it as a float."""
     try:
@@ -51,12 +67,8 @@ def check_param_value(name: str, value: float) -> float:
         raise ParameterError(f"{name}: expected a real number, got {value!r}") from None
     if not math.isfinite(v):
         raise ParameterError(f"{name}: expected a finite value, got {v}")
-    if name == "reject_radius" and not v > 0:
-        raise ParameterError(f"reject_radius: expected > 0, got {v}")
-    if name in ("accept_radius", "intensity") and v < 0:
-        raise ParameterError(f"{name}: expected >= 0, got {v}")
-    if name == "accept_angle" and not -1.0 <= v <= 1.0:
-        raise ParameterError(f"accept_angle: expected a cosine in [-1, 1], got {v}")
+    if name in RANGES and not in_range(name, v):
+        raise ParameterError(f"{name}: expected {RANGES[name][3]}, got {v}")
     return v
 
 
@@ -109,51 +121,3 @@ def soft_scales(xp: Any, temperature: float, reject: Any, accept: Any, accept_an
     if accept_angle is not None:
         inv_ang = 1.0 / (temperature * xp.clip(1.0 - accept_angle, ANGLE_FLOOR, None))
     return inv_acc, inv_rej, inv_ang
-
-
-# --- Reparameterisation: unconstrained reals <-> always-valid parameters ---------------------
-# accept = exp(u_a) > 0, reject = accept + exp(u_r) > accept, intensity = exp(u_i) > 0,
-# normal_scale = exp(u_n) > 0, accept_angle = tanh(u_c) in (-1, 1).
-
-
-def to_unconstrained(params: Mapping[str, float]) -> dict[str, float]:
-    """Map valid parameters to the unconstrained space (NumPy floats); raises on invalid ones."""
-    out: dict[str, float] = {}
-    accept = check_param_value("accept_radius", params["accept_radius"])
-    reject = check_param_value("reject_radius", params["reject_radius"])
-    if not 0 < accept < reject:
-        raise ParameterError(
-            f"accept_radius, reject_radius: reparameterisation needs 0 < accept < reject, "
-            f"got accept={accept}, reject={reject}"
-        )
-    out["accept_radius"] = math.log(accept)
-    out["reject_radius"] = math.log(reject - accept)
-    intensity = check_param_value("intensity", params["intensity"])
-    if intensity <= 0:
-        raise ParameterError(f"intensity: reparameterisation needs > 0, got {intensity}")
-    out["intensity"] = math.log(intensity)
-    if "normal_scale" in params:
-        ns = check_param_value("normal_scale", params["normal_scale"])
-        if ns <= 0:
-            raise ParameterError(f"normal_scale: reparameterisation needs > 0, got {ns}")
-        out["normal_scale"] = math.log(ns)
-    if "accept_angle" in params:
-        c = check_param_value("accept_angle", params["accept_angle"])
-        if not -1 < c < 1:
-            raise ParameterError(f"accept_angle: reparameterisation needs (-1, 1), got {c}")
-        out["accept_angle"] = math.atanh(c)
-    return out
-
-
-def from_unconstrained(u: Mapping[str, Any], xp: Any) -> dict[str, Any]:
-    """Inverse of `to_unconstrained`, differentiable, in the namespace `xp` (torch / jax.numpy)."""
-    out: dict[str, Any] = {}
-    accept = xp.exp(u["accept_radius"])
-    out["accept_radius"] = accept
-    out["reject_radius"] = accept + xp.exp(u["reject_radius"])
-    out["intensity"] = xp.exp(u["intensity"])
-    if "normal_scale" in u:
-        out["normal_scale"] = xp.exp(u["normal_scale"])
-    if "accept_angle" in u:
-        out["accept_angle"] = xp.tanh(u["accept_angle"])
-    return out

@@ -1,4 +1,5 @@
-"""The `params.json` format that `hdao-fit` writes and the modules load (framework-free).
+"""The `params.json` format that `hdao-fit` writes and the modules load (framework-free): reading,
+validating and writing it, and the conversion to and from a module's parameters and options.
 
 Required: the three radii/intensity parameters, `quality`, `kernel_scale` [sx, sy] and the
 `resolution` [W, H] that kernel scale applies at. Optional (present when fitted with normals):
@@ -20,8 +21,8 @@ import numpy as np
 
 from ._atomic import atomic_path
 from ._errors import ParameterError
-from ._params import check_param_value
-from ._pattern import check_quality
+from ._params import PARAM_NAMES, check_param_value
+from ._pattern import REFERENCE_SIZE, check_quality
 
 REQUIRED_KEYS: tuple[str, ...] = (
     "reject_radius",
@@ -170,3 +171,75 @@ def rescale_kernel_scale(
     w, h = check_pair("resolution", fitted_resolution, int)
     w2, h2 = check_pair("new resolution", new_resolution, int)
     return (sx * w2 / w, sy * h2 / h)
+
+
+# --- A module's parameters and options <-> params.json ----------------------------------------
+
+#: Keys `module_kwargs` takes from the file; passing them as config too is ambiguous.
+FILE_KEYS: tuple[str, ...] = (*PARAM_NAMES, "quality", "kernel_scale")
+
+
+def check_resolution(resolution: object) -> tuple[int, int] | None:
+    if resolution is None:
+        return None
+    w, h = check_pair("resolution", resolution, int)
+    return (w, h)
+
+
+def as_written(x: object, dtype_name: str) -> float:
+    """A stored value as the shortest decimal that reads back to the same float32 (0.07, not
+    0.0699999928...); float64 values are written in full."""
+    if dtype_name == "float64":
+        return float(x)  # type: ignore[arg-type]
+    return float(str(np.float32(x)))
+
+
+def to_params(
+    values: Mapping[str, float],
+    quality: int,
+    kernel_scale: tuple[float, float] | None,
+    resolution: tuple[int, int] | None,
+    at: tuple[int, int] | None = None,
+) -> dict[str, Any]:
+    """The `params.json` dict (required keys plus normal_scale and accept_angle, which the modules
+    always hold), with the kernel scale stated at `at` (default: the stored resolution)."""
+    at = check_resolution(at)
+    if kernel_scale is None:
+        # The shader's default is (W/1024, H/768) at every size: exactly [1, 1] at 1024x768.
+        ks, res = (1.0, 1.0), REFERENCE_SIZE
+    elif resolution is None:
+        if at is None:
+            raise ParameterError(
+                f"resolution: kernel_scale {kernel_scale} applies at every input size; pass "
+                "resolution=(W, H) to state the size it was chosen for"
+            )
+        ks, res = kernel_scale, at
+    else:
+        ks, res = kernel_scale, resolution
+    if at is not None and tuple(at) != tuple(res):
+        ks, res = rescale_kernel_scale(ks, res, at), at
+    out: dict[str, Any] = {n: float(values[n]) for n in PARAM_NAMES[:3]}
+    out["quality"] = int(quality)
+    out["kernel_scale"] = [float(ks[0]), float(ks[1])]
+    out["resolution"] = [int(res[0]), int(res[1])]
+    for n in PARAM_NAMES[3:]:
+        out[n] = float(values[n])
+    return out
+
+
+def module_kwargs(source, config: Mapping[str, Any]) -> tuple[dict[str, Any], tuple[int, int]]:
+    """Module constructor keyword arguments from a params file plus `config`, and the fitted
+    resolution. Parameters missing from the file (normal_scale, accept_angle when not fitted)
+    keep the constructor's defaults."""
+    clash = [k for k in config if k in FILE_KEYS]
+    if clash:
+        raise ParameterError(
+            f"{', '.join(clash)}: given by the params file; edit the file or construct HDAO "
+            "directly to override"
+        )
+    p = load_params(source)
+    kwargs = {n: p[n] for n in PARAM_NAMES if n in p}
+    kwargs["quality"] = p["quality"]
+    kwargs["kernel_scale"] = tuple(p["kernel_scale"])
+    kwargs.update(config)
+    return kwargs, tuple(p["resolution"])  # type: ignore[return-value]

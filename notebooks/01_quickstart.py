@@ -56,6 +56,7 @@ from fit.app import projected_radius_px, scene_effects
 from fit.objective import target_from_gbuffer
 from fit.scenes import get_scene
 from fit.solve import kernel_scale_candidates
+from hdao_diff import pattern
 
 ROOT = next((p for p in (Path.cwd(), *Path.cwd().parents) if (p / "pyproject.toml").is_file()),
             Path.cwd())
@@ -102,7 +103,7 @@ radius_px = projected_radius_px(scene.views[VIEW].fov, target, float(gb.meta["ra
 KS = kernel_scale_candidates(radius_px, QUALITY, W, factors=(1.0,))[0]
 print(f"shader default kernel scale at {W}x{H}: {hdao_diff.default_kernel_scale(W, H)}")
 print(f"AO radius {gb.meta['radius']} world units is about {radius_px:.1f} px: kernel scale {KS}")
-rec = hdao_diff.recipe(QUALITY, KS)
+rec = pattern.recipe(QUALITY, KS)
 print(f"quality {QUALITY}: {rec.n_gathers} gathers, {4 * rec.n_gathers} twin pairs, "
       f"rounded gather offsets {rec.gathers}")
 
@@ -162,7 +163,7 @@ show(fig, "ao.png")
 #
 # Without normals, `occlusion = intensity * S / (2 * total_weight)`, where `S` is the summed lane
 # weight of the twin pairs that are valleys and `total_weight` the quality's total
-# (`hdao_diff.TOTAL_WEIGHTS`). With `intensity = 2`, `occlusion = S / total_weight` can never
+# (`pattern.TOTAL_WEIGHTS`). With `intensity = 2`, `occlusion = S / total_weight` can never
 # exceed 1, so nothing is clamped and `1 - AO` is exactly the weighted share of pairs that are
 # valleys. Running the public op at each quality level and differencing `S` gives each ring's
 # own valleys: ring q's share is `S_q - S_{q-1}` over ring q's weight.
@@ -172,11 +173,11 @@ def valley_sum(quality):
     """S: the summed weight of the valley pairs of rings 1..quality (intensity 2: no clamp)."""
     ao = hdj.hdao(jnp.asarray(z_np), params["reject_radius"], params["accept_radius"], 2.0,
                   quality=quality, kernel_scale=KS)
-    return (1.0 - np.asarray(ao, np.float64)) * hdao_diff.TOTAL_WEIGHTS[quality - 1]
+    return (1.0 - np.asarray(ao, np.float64)) * pattern.TOTAL_WEIGHTS[quality - 1]
 
 
 sums = [np.zeros_like(z_np, np.float64)] + [valley_sum(q) for q in range(1, QUALITY + 1)]
-totals = (0.0, *hdao_diff.TOTAL_WEIGHTS)
+totals = (0.0, *pattern.TOTAL_WEIGHTS)
 fig, axes = plt.subplots(1, QUALITY + 1, figsize=(3.2 * (QUALITY + 1), 3.2))
 share = sums[QUALITY] / totals[QUALITY]
 im = axes[0].imshow(share, cmap="magma", vmin=0, vmax=max(float(share.max()), 1e-6),
@@ -186,7 +187,7 @@ fig.colorbar(im, ax=axes[0], fraction=0.046)
 for q in range(1, QUALITY + 1):
     ring = (sums[q] - sums[q - 1]) / (totals[q] - totals[q - 1])
     im = axes[q].imshow(ring, cmap="magma", vmin=0, vmax=1, interpolation="nearest")
-    axes[q].set_title(f"ring {q} alone ({len(hdao_diff.RINGS[q - 1])} gathers)", fontsize=9)
+    axes[q].set_title(f"ring {q} alone ({len(pattern.RINGS[q - 1])} gathers)", fontsize=9)
     fig.colorbar(im, ax=axes[q], fraction=0.046)
 for ax in axes:
     ax.axis("off")

@@ -15,11 +15,6 @@ import math
 import numpy as np
 import pytest
 
-try:
-    from tests.helpers import scenes
-except ImportError:  # tests/ is not a package: pytest put tests/ itself on sys.path
-    from helpers import scenes
-
 from hdao_diff import (
     OPTIONAL_KEYS,
     REQUIRED_KEYS,
@@ -34,7 +29,7 @@ from hdao_diff import (
     save_params,
     to_unconstrained,
 )
-from hdao_diff import _module as core
+from tests.helpers import scenes
 
 torch = pytest.importorskip("torch")
 import hdao_diff.torch as hdt  # noqa: E402
@@ -274,10 +269,20 @@ class TestModuleEqualsFunction:
 
 
 class TestStorage:
-    def test_matches_core_reparameterisation(self):
+    def test_matches_the_fits_reparameterisation(self):
         vals = {**OTHER}
-        u = core.encode(vals, ALL)
-        assert u == pytest.approx(to_unconstrained(vals), rel=1e-15)
+        u = to_unconstrained(vals, ALL)
+        acc, rej = vals["accept_radius"], vals["reject_radius"]
+        assert u == pytest.approx({
+            "reject_radius": math.log(rej - acc), "accept_radius": math.log(acc),
+            "intensity": math.log(vals["intensity"]),
+            "normal_scale": math.log(vals["normal_scale"]),
+            "accept_angle": math.atanh(vals["accept_angle"])}, rel=1e-15)
+        assert to_unconstrained(vals) == u  # the fit's default: every parameter given
+        # accept learnable with reject fixed: accept = reject * sigmoid(u)
+        p = acc / rej
+        assert to_unconstrained(vals, ["accept_radius"]) == pytest.approx(
+            {"accept_radius": math.log(p / (1 - p))}, rel=1e-12)
         back = from_unconstrained({k: torch.tensor(v, dtype=torch.float64) for k, v in u.items()},
                                   torch)
         m = hdt.HDAO(**vals, learnable=ALL).double()

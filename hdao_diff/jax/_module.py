@@ -2,29 +2,23 @@
 
 from __future__ import annotations
 
-import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .. import _module, _params_file
-from .._checks import check_float, image_size, same_size
-from .._errors import ParameterError, ShapeError
-from .._params import DEFAULTS, PARAM_NAMES
-from .._pattern import MSAA_POSITIONS
+from .. import _module_config
+from .._errors import ParameterError
+from .._params import DEFAULTS
+from .._reparam import from_unconstrained
 from . import _ops
 from ._depth import linearize_depth, resolve_msaa
 from ._hdao import hdao
 
 
-def _value(name: str) -> property:
-    return property(lambda self: self.values()[name], doc=f"Current {name} (0-d array).")
-
-
-class HDAO(eqx.Module):
+class HDAO(_module_config.ModuleBase, eqx.Module):
     """The equinox counterpart of `hdao_diff.torch.HDAO`: the same constructor, options and
     storage, unbatched. The learnable parameters are the module's only array leaves (`u`, stored
     unconstrained), so `eqx.filter_grad` / optax see exactly them; everything else is static.
@@ -49,11 +43,7 @@ class HDAO(eqx.Module):
     temperature: float | None = eqx.field(static=True)
     blur: None = eqx.field(static=True)
 
-    reject_radius = _value("reject_radius")
-    accept_radius = _value("accept_radius")
-    intensity = _value("intensity")
-    normal_scale = _value("normal_scale")
-    accept_angle = _value("accept_angle")
+    _backend = _module_config.Backend(_ops, linearize_depth, resolve_msaa, hdao, (), False)
 
     def __init__(
         self,
@@ -70,34 +60,31 @@ class HDAO(eqx.Module):
         far: float | None = None,
         msaa_resolve: str = "min",
         temperature: float | None = None,
-        learnable: str | Iterable[str] | None = _module.DEFAULT_LEARNABLE,
+        learnable: str | Iterable[str] | None = _module_config.DEFAULT_LEARNABLE,
         blur: None = None,
     ) -> None:
-        if _module.check_blur(blur) is not None:
+        if blur is not None and blur is not False:
             raise ParameterError(
                 "blur: not available in the equinox module (the blur is kornia's joint "
                 "bilateral filter, torch-only); apply a blur to the AO yourself"
             )
-        self.learnable = _module.check_learnable(learnable)
-        given = dict(zip(PARAM_NAMES, (reject_radius, accept_radius, intensity, normal_scale,
-                                       accept_angle), strict=True))
-        values = _module.check_values(given, self.learnable)
-        cfg = _module.check_config(quality, kernel_scale, depth_kind, near, far, msaa_resolve,
-                                   temperature)
-        self.u = {n: jnp.asarray(v, dtype=float)
-                  for n, v in _module.encode(values, self.learnable).items()}
-        self.fixed = {n: values[n] for n in PARAM_NAMES if n not in self.learnable}
-        self.quality = cfg.quality
-        self.kernel_scale = cfg.kernel_scale
-        self.kernel_scale_resolution = None
-        self.depth_kind, self.near, self.far = cfg.depth_kind, cfg.near, cfg.far
-        self.msaa_resolve = cfg.msaa_resolve
-        self.temperature = cfg.temperature
+        st = _module_config.setup((reject_radius, accept_radius, intensity, normal_scale,
+                                   accept_angle), quality, kernel_scale, depth_kind, near, far,
+                                  msaa_resolve, temperature, learnable)
+        for k, v in st.options.items():
+            setattr(self, k, v)
+        self.u = {n: jnp.asarray(v, dtype=float) for n, v in st.u.items()}
+        self.fixed = st.fixed
         self.blur = None
 
     def values(self) -> dict[str, Any]:
         """The five current parameter values, differentiable w.r.t. `u`."""
-        return _module.decode(self.u, self.fixed, jnp)
+        return from_unconstrained(self.u, jnp, self.fixed)
+
+    def _set_resolution(self, resolution: tuple[int, int]) -> None:
+        # The resolution is not a constructor option (the constructor matches torch's), and
+        # equinox modules are frozen after __init__: set the one static field directly.
+        object.__setattr__(self, "kernel_scale_resolution", resolution)
 
     def __call__(
         self,
@@ -106,64 +93,8 @@ class HDAO(eqx.Module):
         mask: Bool[ArrayLike, "H W"] | None = None,
         color: Float[ArrayLike, "C H W"] | None = None,
     ) -> Float[Array, "H W"] | Float[Array, "C H W"]:
-        if not hasattr(depth, "shape"):
-            raise ShapeError(f"depth: expected an array, got {type(depth).__name__}")
-        shape = tuple(depth.shape)
-        if len(shape) != 2:
-            image_size("depth", shape, ("S",), 0)
-            if shape[0] not in MSAA_POSITIONS:
-                raise ShapeError(
-                    f"depth: expected (H, W) or MSAA samples (S, H, W) with S in 1, 2, 4, 8, "
-                    f"got {shape}"
-                )
-        if color is not None:
-            if not hasattr(color, "shape"):
-                raise ShapeError(f"color: expected an array, got {type(color).__name__}")
-            image_size("color", tuple(color.shape), ("C",), 0)
-            same_size("color", tuple(color.shape[1:]), "depth", shape[-2:])
-            check_float("color", _ops.kind(color), color.dtype)
-        # Linearise before resolving, so "min" is the nearest sample in every encoding.
-        z = linearize_depth(depth, self.near, self.far, self.depth_kind)
-        if z.ndim == 3:
-            z = resolve_msaa(z, self.msaa_resolve)
-        h, w = z.shape
-        v = self.values()
-        ao = hdao(
-            z,
-            v["reject_radius"],
-            v["accept_radius"],
-            v["intensity"],
-            quality=self.quality,
-            kernel_scale=_module.kernel_scale_at(self.kernel_scale, self.kernel_scale_resolution,
-                                                 w, h),
-            normals=normals,
-            normal_scale=v["normal_scale"],
-            accept_angle=v["accept_angle"],
-            mask=mask,
-            temperature=self.temperature,
-        )
+        _, _, ao = self._ao(depth, normals, mask, color)
         if color is None:
             return ao
         color = jnp.asarray(color)
         return color * ao.astype(color.dtype)[None]
-
-    @classmethod
-    def from_params(cls, source: str | os.PathLike | Mapping[str, Any], **config: Any) -> HDAO:
-        """See `hdao_diff.torch.HDAO.from_params`."""
-        kwargs, resolution = _module.from_params(source, config)
-        module = cls(**kwargs)
-        # The resolution is not a constructor option (the constructor matches torch's), and
-        # equinox modules are frozen after __init__: set the one static field directly.
-        object.__setattr__(module, "kernel_scale_resolution", resolution)
-        return module
-
-    def to_params(self, resolution: tuple[int, int] | None = None) -> dict[str, Any]:
-        """See `hdao_diff.torch.HDAO.to_params` (needs concrete, not traced, values)."""
-        values = {n: _module.as_written(float(v), str(jnp.asarray(v).dtype))
-                  for n, v in self.values().items()}
-        return _module.to_params(values, self.quality, self.kernel_scale,
-                                 self.kernel_scale_resolution, resolution)
-
-    def save_params(self, path: str | os.PathLike, resolution: tuple[int, int] | None = None
-                    ) -> None:
-        _params_file.save_params(path, self.to_params(resolution))

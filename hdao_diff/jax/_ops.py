@@ -9,7 +9,7 @@ import numpy as np
 
 from .._checks import check_float, compute_dtype_name
 from .._errors import NonFiniteError, ParameterError, ShapeError
-from .._params import check_param_value
+from .._params import RANGES, check_param_value, in_range
 
 xp = jnp
 
@@ -28,10 +28,6 @@ def window(x_pad, p: int, dx, dy, h: int, w: int):
     lead = x_pad.ndim - 2
     starts = (0,) * lead + (p + dy, p + dx)
     return jax.lax.dynamic_slice(x_pad, starts, (*x_pad.shape[:lead], h, w))
-
-
-def stack(xs):
-    return jnp.stack(xs, axis=-3)
 
 
 sigmoid = jax.nn.sigmoid
@@ -53,10 +49,6 @@ def clip(x, lo, hi):
 
 def as_float(b, like):
     return b.astype(like.dtype)
-
-
-def weights(w, like):
-    return jnp.asarray(w, dtype=like.dtype).reshape(4, 1, 1)
 
 
 # --- entry helpers ---------------------------------------------------------------------------
@@ -110,20 +102,23 @@ def scalar(name: str, v, like):
         check_param_value(name, f)
         return jnp.asarray(v, dtype=like.dtype).reshape(())
     a = jnp.asarray(v, dtype=like.dtype).reshape(())
-    if is_traced(a):
-        lo = {"reject_radius": 0.0}.get(name)
-        bad = ~jnp.isfinite(a)
-        if lo is not None:
-            bad = bad | (a <= lo)
-        elif name in ("accept_radius", "intensity"):
-            bad = bad | (a < 0)
-        elif name == "accept_angle":
-            bad = bad | (a < -1) | (a > 1)
-        return eqx.error_if(a, bad, f"{name}: out of range (see hdao_diff.check_param_value)")
-    check_param_value(name, float(a))
-    return a
+    return eqx.error_if(a, ~in_range(name, a), f"{name}: expected {RANGES[name][3]} (finite)")
 
 
 def positive(a, name: str):
     """A traced scalar that must be finite and > 0 (run-time error under jit)."""
     return eqx.error_if(a, ~(jnp.isfinite(a) & (a > 0)), f"{name}: expected a finite value > 0")
+
+
+# --- what the shared checks and module code ask of a backend (`_checks`, `_module_config`) -----
+
+ARRAY = "a JAX or NumPy array"
+
+
+def is_array(x: object) -> bool:
+    return hasattr(x, "shape") and hasattr(x, "dtype")
+
+
+def to_host(a) -> tuple[float, str]:
+    """A concrete 0-d array's value as a Python float, and its dtype's name."""
+    return float(a), str(jnp.asarray(a).dtype)

@@ -25,10 +25,6 @@ def window(x_pad: torch.Tensor, p: int, dx: int, dy: int, h: int, w: int) -> tor
     return x_pad[..., p + dy : p + dy + h, p + dx : p + dx + w]
 
 
-def stack(xs):
-    return torch.stack(xs, dim=-3)
-
-
 sigmoid = torch.sigmoid
 where = torch.where
 isfinite = torch.isfinite
@@ -51,10 +47,6 @@ def maximum(a, b):
 
 def as_float(b: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return b.to(like.dtype)
-
-
-def weights(w, like: torch.Tensor) -> torch.Tensor:
-    return torch.as_tensor(w, dtype=like.dtype, device=like.device).reshape(4, 1, 1)
 
 
 # --- entry helpers shared by the torch functions and the module ------------------------------
@@ -103,3 +95,17 @@ def scalar(name: str, v, like: torch.Tensor) -> torch.Tensor:
             check_param_value(name, v.detach().reshape(()).item())
         return v.reshape(()).to(dtype=like.dtype, device=like.device)
     return torch.as_tensor(check_param_value(name, v), dtype=like.dtype, device=like.device)
+
+
+# --- what the shared checks and module code ask of a backend (`_checks`, `_module_config`) -----
+
+ARRAY = "a torch.Tensor"
+
+
+def is_array(x: object) -> bool:
+    return isinstance(x, torch.Tensor)
+
+
+def to_host(t: torch.Tensor) -> tuple[float, str]:
+    """A 0-d tensor's value as a Python float, and its dtype's name."""
+    return float(t.detach()), str(t.dtype).removeprefix("torch.")
