@@ -7,6 +7,7 @@ pattern's tables in `hdao_diff.pattern`.
 """
 
 from ._atomic import atomic_path
+from ._dispatch import KERNELS, KernelUnavailableError, kernel_info
 from ._effects import Effects
 from ._errors import DTypeError, HDAOError, NonFiniteError, ParameterError, ShapeError
 from ._params import (
@@ -35,6 +36,7 @@ __all__ = [
     "ACCEPT_FLOOR",
     "DEFAULTS",
     "DEPTH_KINDS",
+    "KERNELS",
     "MSAA_MODES",
     "NORMAL_PARAMS",
     "OPTIONAL_KEYS",
@@ -45,6 +47,7 @@ __all__ = [
     "DTypeError",
     "Effects",
     "HDAOError",
+    "KernelUnavailableError",
     "NonFiniteError",
     "ParameterError",
     "ShapeError",
@@ -52,6 +55,7 @@ __all__ = [
     "check_param_value",
     "default_kernel_scale",
     "from_unconstrained",
+    "kernel_info",
     "load_params",
     "rescale_kernel_scale",
     "save_params",

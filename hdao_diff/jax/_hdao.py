@@ -5,11 +5,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .. import _kernel
 from .._checks import check_bool, image_size, same_size
 from .._params import DEFAULTS, check_temperature
 from .._pattern import check_kernel_scale, recipe
-from . import _gathers, _ops
+from . import _gathers, _native, _ops
 
 
 def hdao(
@@ -24,6 +23,7 @@ def hdao(
     accept_angle: float | Float[ArrayLike, ""] = DEFAULTS["accept_angle"],
     mask: Bool[ArrayLike, "H W"] | None = None,
     temperature: float | Float[ArrayLike, ""] | None = None,
+    kernel: str | None = None,
 ) -> Float[Array, "H W"]:
     """HDAO ambient occlusion of one (H, W) camera-Z image; see `hdao_diff.torch.hdao` for the
     meaning of every argument (the same, unbatched: normals (3, H, W), mask (H, W)).
@@ -64,7 +64,8 @@ def hdao(
         same_size("mask", tuple(mask.shape), "z", (h, w))
         check_bool("mask", _ops.kind(mask), mask.dtype)
         m = jnp.asarray(mask)
-    return _kernel.hdao_kernel(
+    return _native.hdao_kernel(
+        kernel,
         _ops,
         z,
         rec,

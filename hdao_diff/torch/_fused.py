@@ -18,9 +18,10 @@ Two things make it fast on a CPU (measured at 1024x768, quality 4, docs/benchmar
 
 One gather is one function of symbolic offsets, compiled once by torch.compile (inductor) for
 every gather, quality and image size: the unrolled 20-gather graph fuses better but compiles in
-about a minute per (quality, mode), the per-gather one in seconds. `HDAO_TORCH_COMPILE` picks:
-`auto` (default: compile for images of at least `COMPILE_MIN_PIXELS`, where it pays), `1`
-(always), `0` (never: the same functions run eagerly, still memory-lean).
+about a minute per (quality, mode), the per-gather one in seconds. This is the "compiled" kernel
+(`HDAO_KERNEL=compiled`, or "auto" on CUDA; see `hdao_diff._dispatch`): images of at least
+`COMPILE_MIN_PIXELS` run compiled, where it pays; smaller ones run the same functions eagerly.
+If inductor fails (e.g. no C++ toolchain), a warning says why and the eager functions run.
 
 Forward mode (torch.func.jvp, forward_ad) has its own hand-written rule, per gather and eager.
 Double backward (create_graph=True, e.g. gradgradcheck) falls back to the plain kernel's loop
@@ -30,7 +31,7 @@ and builds no graph at all.
 
 from __future__ import annotations
 
-import os
+import warnings
 
 import torch
 import torch.nn.functional as F
@@ -39,7 +40,7 @@ from .. import _kernel
 from .._pattern import Recipe
 from . import _ops
 
-#: Images smaller than this run eagerly under "auto": kernel launches, not arithmetic, dominate.
+#: Images smaller than this run eagerly: kernel launches, not arithmetic, dominate.
 COMPILE_MIN_PIXELS = 128 * 128
 # Offsets reach the compiled functions shifted by BIAS: dynamo specialises the ints 0 and 1,
 # which would compile separate copies for the gathers whose offsets are 0 or 1.
@@ -143,18 +144,11 @@ def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir
 _compiled: dict[str, object] = {}
 
 
-def _compile_mode() -> str:
-    mode = os.environ.get("HDAO_TORCH_COMPILE", "auto").strip().lower()
-    return mode if mode in ("0", "1") else "auto"
-
-
 def _impl(name: str, fn, zc: torch.Tensor):
-    """The compiled version of fn when the policy asks for it and inductor works, else fn."""
-    mode = _compile_mode()
+    """The compiled version of fn for large images while inductor works, else fn."""
     if (
-        mode == "0"
-        or torch.compiler.is_compiling()  # inside a user's torch.compile: let dynamo inline fn
-        or (mode == "auto" and zc.shape[-1] * zc.shape[-2] < COMPILE_MIN_PIXELS)
+        torch.compiler.is_compiling()  # inside a user's torch.compile: let dynamo inline fn
+        or zc.shape[-1] * zc.shape[-2] < COMPILE_MIN_PIXELS
         or _compiled.get("broken")
     ):
         return fn
@@ -196,6 +190,9 @@ def _run(impl, fn, args):
         return impl(*args)
     except Exception as exc:  # e.g. no C++ toolchain: the eager function gives the same values
         _compiled["broken"] = exc
+        warnings.warn(f"hdao_diff: torch.compile of the fast path failed ({type(exc).__name__}: "
+                      f"{exc}); its functions run eagerly from now on in this process (slower; "
+                      "kernel='native' needs no compiler)", RuntimeWarning, stacklevel=2)
         return fn(*args)
 
 

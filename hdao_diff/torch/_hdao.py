@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import torch
 
-from .. import _kernel
 from .._checks import check_bool, image_size, same_size
 from .._params import DEFAULTS, check_temperature
 from .._pattern import check_kernel_scale, recipe
-from . import _fused, _ops
+from . import _fused, _native, _ops
 
 
 def hdao(
@@ -23,6 +22,7 @@ def hdao(
     accept_angle: float | torch.Tensor = DEFAULTS["accept_angle"],
     mask: torch.Tensor | None = None,
     temperature: float | None = None,
+    kernel: str | None = None,
 ) -> torch.Tensor:
     """HDAO ambient occlusion of camera-space Z.
 
@@ -36,6 +36,8 @@ def hdao(
         mask: optional (B, 1, H, W) bool, True where HDAO applies; False pixels get AO = 1.
         temperature: None for the exact (hard) shader; a float > 0 for the soft, differentiable
             valley test, dimensionless and relative to each radius (see `_params.soft_scales`).
+        kernel: None (HDAO_KERNEL, default "auto"), "auto", "native", "compiled" or "plain":
+            which implementation runs (see `hdao_diff.kernel_info`).
 
     Returns:
         (B, 1, H, W) AO in [0, 1]; float64 for float64 input, else float32.
@@ -76,7 +78,8 @@ def hdao(
         same_size("mask", tuple(mask.shape), "z", tuple(z.shape))
         check_bool("mask", _ops.kind(mask), mask.dtype)
         m = mask[:, 0].to(z.device)
-    ao = _kernel.hdao_kernel(
+    ao = _native.hdao_kernel(
+        kernel,
         _ops,
         z[:, 0],
         rec,

@@ -1,0 +1,283 @@
+// XLA FFI handlers over the native kernel (hdao_native.h): what the JAX primitives lower to.
+//
+// Thin by design: each handler reads shapes, infers per operand whether it carries a leading
+// batch dim (rank one above its unbatched rank: batch stride, else 0 = shared), fills the
+// kernel's config from the call's attributes and calls the C function. The recipe (offsets,
+// weights) and the parameters (temperature included) are operands, so a new kernel scale or
+// temperature reuses the compiled executable.
+//
+// Operands of every handler, in order:
+//   z (B?, H, W), normals (B?, 3, H, W) or (0,), mask (B?, H, W) bool or (0,),
+//   params (B?, HDAO_NPARAM), offsets (G, 2) int32, weights (G, 4) of z's dtype.
+// jvp adds t_z (B?, K, H, W), t_normals (B?, K, 3, H, W), t_params (B?, K, HDAO_NPARAM), each
+// (0,) when that input's tangent is zero; vjp adds the cotangent g (B?, H, W).
+// Attributes: norm, accept_floor, angle_floor, gate_centre (f64); soft, has_normals, has_mask
+// (i32); lanes, normal_pairs (i32 arrays of 8); vjp: need_z, need_normals, need_params (i32).
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "hdao_native.h"
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+struct Call {
+  hdao_config c{};
+  hdao_strides s{};
+  int64_t batch = 1;
+  std::vector<double> weights;  // the kernel takes float64 weights whatever the image dtype
+};
+
+template <typename T>
+ffi::ErrorOr<T> Get(const ffi::Dictionary& attrs, const char* name) {
+  return attrs.get<T>(name);
+}
+
+// The batch stride of an operand: `elems` when it has one dim more than its unbatched rank.
+ffi::Error Stride(const char* name, ffi::AnyBuffer::Dimensions dims, size_t rank, int64_t batch,
+                  int64_t elems, int64_t* stride) {
+  if (dims.size() == rank) {
+    *stride = 0;
+    return ffi::Error::Success();
+  }
+  if (dims.size() == rank + 1 && dims[0] == batch) {
+    *stride = elems;
+    return ffi::Error::Success();
+  }
+  return ffi::Error::InvalidArgument(std::string("hdao ffi: ") + name +
+                                     " has an unexpected rank or batch size");
+}
+
+// Shapes, strides and config of one call; `out` is the first result (B?, [K,] H, W).
+template <ffi::DataType T>
+ffi::Error Setup(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
+                 ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
+                 const ffi::Dictionary& attrs, int64_t batch, Call* call) {
+  auto zd = z.dimensions();
+  if (zd.size() < 2) return ffi::Error::InvalidArgument("hdao ffi: z must be (B?, H, W)");
+  const int64_t h = zd[zd.size() - 2], w = zd[zd.size() - 1];
+  auto od = offsets.dimensions();
+  auto wd = weights.dimensions();
+  if (od.size() != 2 || od[1] != 2 || wd.size() != 2 || wd[0] != od[0] || wd[1] != 4)
+    return ffi::Error::InvalidArgument("hdao ffi: offsets must be (G, 2), weights (G, 4)");
+  auto norm = Get<double>(attrs, "norm");
+  auto accept_floor = Get<double>(attrs, "accept_floor");
+  auto angle_floor = Get<double>(attrs, "angle_floor");
+  auto gate_centre = Get<double>(attrs, "gate_centre");
+  auto soft = Get<int32_t>(attrs, "soft");
+  auto has_normals = Get<int32_t>(attrs, "has_normals");
+  auto has_mask = Get<int32_t>(attrs, "has_mask");
+  auto lanes = Get<ffi::Span<const int32_t>>(attrs, "lanes");
+  auto pairs = Get<ffi::Span<const int32_t>>(attrs, "normal_pairs");
+  if (norm.has_error()) return norm.error();
+  if (accept_floor.has_error()) return accept_floor.error();
+  if (angle_floor.has_error()) return angle_floor.error();
+  if (gate_centre.has_error()) return gate_centre.error();
+  if (soft.has_error()) return soft.error();
+  if (has_normals.has_error()) return has_normals.error();
+  if (has_mask.has_error()) return has_mask.error();
+  if (lanes.has_error()) return lanes.error();
+  if (pairs.has_error()) return pairs.error();
+  if (lanes->size() != 8 || pairs->size() != 8)
+    return ffi::Error::InvalidArgument("hdao ffi: lanes and normal_pairs must hold 4 (x, y)");
+
+  call->batch = batch;
+  call->weights.assign(weights.typed_data(), weights.typed_data() + weights.element_count());
+  hdao_config& c = call->c;
+  c.h = static_cast<int32_t>(h);
+  c.w = static_cast<int32_t>(w);
+  c.n_gathers = static_cast<int32_t>(od[0]);
+  c.offsets = offsets.typed_data();
+  c.weights = call->weights.data();
+  c.lanes = lanes->begin();
+  c.normal_pairs = pairs->begin();
+  c.norm = *norm;
+  c.accept_floor = *accept_floor;
+  c.angle_floor = *angle_floor;
+  c.gate_centre = *gate_centre;
+  c.has_normals = *has_normals;
+  c.has_mask = *has_mask;
+  c.soft = *soft;
+  c.n_threads = 0;  // the pool's default (HDAO_NUM_THREADS or the cores)
+
+  const int64_t hw = h * w;
+  if (auto e = Stride("z", zd, 2, batch, hw, &call->s.z); e.failure()) return e;
+  if (c.has_normals) {
+    if (auto e = Stride("normals", normals.dimensions(), 3, batch, 3 * hw, &call->s.normals);
+        e.failure())
+      return e;
+  }
+  if (c.has_mask) {
+    if (mask.element_type() != ffi::DataType::PRED && mask.element_type() != ffi::DataType::U8)
+      return ffi::Error::InvalidArgument("hdao ffi: mask must be bool");
+    if (auto e = Stride("mask", mask.dimensions(), 2, batch, hw, &call->s.mask); e.failure())
+      return e;
+  }
+  if (auto e = Stride("params", params.dimensions(), 1, batch, HDAO_NPARAM, &call->s.params);
+      e.failure())
+    return e;
+  auto pd = params.dimensions();
+  if (pd[pd.size() - 1] != HDAO_NPARAM)
+    return ffi::Error::InvalidArgument("hdao ffi: params must be (B?, HDAO_NPARAM)");
+  return ffi::Error::Success();
+}
+
+// Batch size of a result (B?, <rank dims>): its leading dim when it has one more.
+int64_t BatchOf(ffi::AnyBuffer::Dimensions dims, size_t rank) {
+  return dims.size() == rank + 1 ? dims[0] : 1;
+}
+
+ffi::Error Status(int32_t rc) {
+  if (rc == 0) return ffi::Error::Success();
+  return ffi::Error::Internal(std::string("hdao native kernel: ") + hdao_last_error());
+}
+
+template <ffi::DataType T>
+const ffi::NativeType<T>* Data(ffi::Buffer<T> b, bool present) {
+  return present ? b.typed_data() : nullptr;
+}
+
+const uint8_t* MaskData(ffi::AnyBuffer m, bool present) {
+  return present ? static_cast<const uint8_t*>(m.untyped_data()) : nullptr;
+}
+
+// The C entry points by dtype.
+template <typename F>
+struct Kernel;
+template <>
+struct Kernel<float> {
+  static constexpr auto forward = hdao_forward_f32;
+  static constexpr auto jvp = hdao_jvp_f32;
+  static constexpr auto vjp = hdao_vjp_f32;
+};
+template <>
+struct Kernel<double> {
+  static constexpr auto forward = hdao_forward_f64;
+  static constexpr auto jvp = hdao_jvp_f64;
+  static constexpr auto vjp = hdao_vjp_f64;
+};
+
+template <ffi::DataType T>
+ffi::Error Forward(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
+                   ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
+                   ffi::Result<ffi::Buffer<T>> ao, ffi::Dictionary attrs) {
+  using F = ffi::NativeType<T>;
+  Call k;
+  const int64_t batch = BatchOf(ao->dimensions(), 2);
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
+      e.failure())
+    return e;
+  return Status(Kernel<F>::forward(&k.c, k.batch, k.s, z.typed_data(),
+                                   Data(normals, k.c.has_normals), MaskData(mask, k.c.has_mask),
+                                   params.typed_data(), ao->typed_data()));
+}
+
+template <ffi::DataType T>
+ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
+               ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
+               ffi::Buffer<T> t_z, ffi::Buffer<T> t_normals, ffi::Buffer<T> t_params,
+               ffi::Result<ffi::Buffer<T>> t_ao, ffi::Dictionary attrs) {
+  using F = ffi::NativeType<T>;
+  Call k;
+  auto td = t_ao->dimensions();  // (B?, K, H, W)
+  if (td.size() < 3) return ffi::Error::InvalidArgument("hdao ffi: t_ao must be (B?, K, H, W)");
+  const int64_t batch = BatchOf(td, 3);
+  const int64_t kk = td[td.size() - 3];
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
+      e.failure())
+    return e;
+  const int64_t hw = int64_t{k.c.h} * k.c.w;
+  hdao_strides ts{};
+  const bool has_tz = t_z.element_count() > 0;
+  const bool has_tn = k.c.has_normals && t_normals.element_count() > 0;
+  const bool has_tp = t_params.element_count() > 0;
+  if (has_tz) {
+    if (auto e = Stride("t_z", t_z.dimensions(), 3, batch, kk * hw, &ts.z); e.failure()) return e;
+  }
+  if (has_tn) {
+    if (auto e = Stride("t_normals", t_normals.dimensions(), 4, batch, kk * 3 * hw, &ts.normals);
+        e.failure())
+      return e;
+  }
+  if (has_tp) {
+    if (auto e = Stride("t_params", t_params.dimensions(), 2, batch, kk * HDAO_NPARAM,
+                        &ts.params);
+        e.failure())
+      return e;
+  }
+  // the kernel reads a parameter tangent always: absent, a zero one shared by the batch
+  std::vector<F> zero_tp(has_tp ? 0 : kk * HDAO_NPARAM, F(0));
+  return Status(Kernel<F>::jvp(&k.c, k.batch, k.s, z.typed_data(),
+                               Data(normals, k.c.has_normals), MaskData(mask, k.c.has_mask),
+                               params.typed_data(), static_cast<int32_t>(kk), ts,
+                               Data(t_z, has_tz), Data(t_normals, has_tn),
+                               has_tp ? t_params.typed_data() : zero_tp.data(), nullptr,
+                               t_ao->typed_data()));
+}
+
+template <ffi::DataType T>
+ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
+               ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
+               ffi::Buffer<T> g, ffi::Result<ffi::Buffer<T>> g_z,
+               ffi::Result<ffi::Buffer<T>> g_normals, ffi::Result<ffi::Buffer<T>> g_params,
+               ffi::Dictionary attrs) {
+  using F = ffi::NativeType<T>;
+  Call k;
+  auto gd = g.dimensions();
+  if (gd.size() < 2) return ffi::Error::InvalidArgument("hdao ffi: g must be (B?, H, W)");
+  const int64_t batch = BatchOf(gd, 2);
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
+      e.failure())
+    return e;
+  auto need_z = Get<int32_t>(attrs, "need_z");
+  auto need_n = Get<int32_t>(attrs, "need_normals");
+  auto need_p = Get<int32_t>(attrs, "need_params");
+  if (need_z.has_error()) return need_z.error();
+  if (need_n.has_error()) return need_n.error();
+  if (need_p.has_error()) return need_p.error();
+  return Status(Kernel<F>::vjp(
+      &k.c, k.batch, k.s, z.typed_data(), Data(normals, k.c.has_normals),
+      MaskData(mask, k.c.has_mask), params.typed_data(), g.typed_data(),
+      *need_z ? g_z->typed_data() : nullptr,
+      (*need_n && k.c.has_normals) ? g_normals->typed_data() : nullptr,
+      *need_p ? g_params->typed_data() : nullptr));
+}
+
+template <ffi::DataType T>
+auto Inputs() {
+  return ffi::Ffi::Bind()
+      .Arg<ffi::Buffer<T>>()         // z
+      .template Arg<ffi::Buffer<T>>()  // normals
+      .template Arg<ffi::AnyBuffer>()  // mask
+      .template Arg<ffi::Buffer<T>>()  // params
+      .template Arg<ffi::Buffer<ffi::S32>>()  // offsets
+      .template Arg<ffi::Buffer<T>>();        // weights
+}
+
+}  // namespace
+
+#define HDAO_EXPORT extern "C" __attribute__((visibility("default")))
+HDAO_EXPORT XLA_FFI_Error* hdao_ffi_forward_f32(XLA_FFI_CallFrame*);
+HDAO_EXPORT XLA_FFI_Error* hdao_ffi_forward_f64(XLA_FFI_CallFrame*);
+HDAO_EXPORT XLA_FFI_Error* hdao_ffi_jvp_f32(XLA_FFI_CallFrame*);
+HDAO_EXPORT XLA_FFI_Error* hdao_ffi_jvp_f64(XLA_FFI_CallFrame*);
+HDAO_EXPORT XLA_FFI_Error* hdao_ffi_vjp_f32(XLA_FFI_CallFrame*);
+HDAO_EXPORT XLA_FFI_Error* hdao_ffi_vjp_f64(XLA_FFI_CallFrame*);
+
+#define HDAO_FORWARD(T) Inputs<T>().Ret<ffi::Buffer<T>>().Attrs()
+#define HDAO_JVP(T)                                                                     \
+  Inputs<T>().Arg<ffi::Buffer<T>>().Arg<ffi::Buffer<T>>().Arg<ffi::Buffer<T>>().Ret< \
+      ffi::Buffer<T>>().Attrs()
+#define HDAO_VJP(T)                                                                     \
+  Inputs<T>().Arg<ffi::Buffer<T>>().Ret<ffi::Buffer<T>>().Ret<ffi::Buffer<T>>().Ret< \
+      ffi::Buffer<T>>().Attrs()
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_forward_f32, Forward<ffi::F32>, HDAO_FORWARD(ffi::F32));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_forward_f64, Forward<ffi::F64>, HDAO_FORWARD(ffi::F64));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_jvp_f32, Jvp<ffi::F32>, HDAO_JVP(ffi::F32));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_jvp_f64, Jvp<ffi::F64>, HDAO_JVP(ffi::F64));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_vjp_f32, Vjp<ffi::F32>, HDAO_VJP(ffi::F32));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_vjp_f64, Vjp<ffi::F64>, HDAO_VJP(ffi::F64));

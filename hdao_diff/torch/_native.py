@@ -1,0 +1,263 @@
+"""The native kernel under torch: custom ops over the library's C entry points (ctypes).
+
+- `hdao_diff::hdao` (z, normals, mask, params, offsets, weights) -> ao and `hdao_diff::hdao_vjp`,
+  registered with `torch.library` (fake kernels for tracing, reverse mode through
+  `register_autograd`), so `torch.compile(fullgraph=True)` sees one opaque op and
+  `torch.library.opcheck` holds;
+- in eager, an autograd.Function around the op adds forward mode (`torch.func.jvp`,
+  forward_ad) through the JVP kernel, and double backward (create_graph) through the shared
+  kernel's plain loop under autograd. Under torch.compile, reverse mode only.
+
+Operands: z (B, H, W), normals (B, 3, H, W) or None, mask (B, H, W) bool or None, params (6,)
+shared by the batch or (B, 6) (`PARAM_NAMES`, then the temperature), offsets (G, 2) int32 and
+weights (G, 4) float64 (the recipe). CPU tensors only; ctypes releases the GIL during a call and
+each call runs on torch.get_num_threads() of the library's threads.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import torch
+
+from .. import _dispatch, _kernel
+from .._effects import Effects
+from .._native import _check
+from .._params import ACCEPT_FLOOR, ANGLE_FLOOR, GATE_CENTRE
+from .._pattern import LANES, NORMAL_PAIRS, Recipe
+from . import _ops
+
+NPARAM = 6
+_LANES = torch.tensor(LANES, dtype=torch.int32)
+_PAIRS = torch.tensor(NORMAL_PAIRS, dtype=torch.int32)
+
+
+def _ptr(t: torch.Tensor | None) -> int | None:
+    return None if t is None else t.data_ptr()
+
+
+def _config(lib, z, normals, mask, offsets, weights, total: float, soft: bool):
+    k = Effects(normals=normals is not None).normalisation
+    return lib.hdao_config(
+        h=z.shape[-2], w=z.shape[-1], n_gathers=offsets.shape[0],
+        offsets=_ptr(offsets), weights=_ptr(weights), lanes=_ptr(_LANES),
+        normal_pairs=_ptr(_PAIRS), norm=k * total, accept_floor=ACCEPT_FLOOR,
+        angle_floor=ANGLE_FLOOR, gate_centre=GATE_CENTRE, has_normals=int(normals is not None),
+        has_mask=int(mask is not None), soft=int(soft), n_threads=torch.get_num_threads(),
+    )
+
+
+def _strides(lib, z, normals, mask, params):
+    """Batch strides in elements; params (6,) are shared (stride 0)."""
+    hw = z.shape[-2] * z.shape[-1]
+    return lib.hdao_strides(z=hw, normals=3 * hw if normals is not None else 0,
+                            mask=hw if mask is not None else 0,
+                            params=NPARAM if params.dim() == 2 else 0)
+
+
+def _dense(*ts):
+    return [None if t is None else t.contiguous() for t in ts]
+
+
+def _entry(lib, kind: str, dtype: torch.dtype):
+    return getattr(lib, f"hdao_{kind}_{'f64' if dtype == torch.float64 else 'f32'}")
+
+
+def _mask_ptr(mask):
+    return None if mask is None else mask.to(torch.uint8).contiguous()
+
+
+@torch.library.custom_op("hdao_diff::hdao", mutates_args=(), device_types="cpu")
+def hdao_op(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | None,
+            params: torch.Tensor, offsets: torch.Tensor, weights: torch.Tensor, total: float,
+            soft: bool) -> torch.Tensor:
+    """AO (B, H, W) of the prepared operands (see the module docstring)."""
+    lib = _dispatch.native_library(required=True)
+    z, normals, params, offsets, weights = _dense(z, normals, params, offsets, weights)
+    m = _mask_ptr(mask)
+    ao = torch.empty_like(z)
+    cfg = _config(lib, z, normals, m, offsets, weights, total, soft)
+    _check(lib, _entry(lib, "forward", z.dtype)(
+        ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
+        _ptr(normals), _ptr(m), _ptr(params), _ptr(ao)))
+    return ao
+
+
+@hdao_op.register_fake
+def _(z, normals, mask, params, offsets, weights, total, soft):
+    return torch.empty_like(z)
+
+
+@torch.library.custom_op("hdao_diff::hdao_vjp", mutates_args=(), device_types="cpu")
+def vjp_op(g: torch.Tensor, z: torch.Tensor, normals: torch.Tensor | None,
+           mask: torch.Tensor | None, params: torch.Tensor, offsets: torch.Tensor,
+           weights: torch.Tensor, total: float, soft: bool, need_z: bool, need_normals: bool,
+           need_params: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(g_z (B, H, W), g_normals (B, 3, H, W), g_params (B, 6)) for the cotangent g (B, H, W);
+    an output not needed is an empty tensor."""
+    lib = _dispatch.native_library(required=True)
+    g, z, normals, params, offsets, weights = _dense(g, z, normals, params, offsets, weights)
+    m = _mask_ptr(mask)
+    gz, gn, gp = _vjp_outputs(z, normals, need_z, need_normals, need_params)
+    cfg = _config(lib, z, normals, m, offsets, weights, total, soft)
+    _check(lib, _entry(lib, "vjp", z.dtype)(
+        ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
+        _ptr(normals), _ptr(m), _ptr(params), _ptr(g), _ptr(gz) if need_z else None,
+        _ptr(gn) if need_normals and normals is not None else None,
+        _ptr(gp) if need_params else None))
+    return gz, gn, gp
+
+
+def _vjp_outputs(z, normals, need_z, need_normals, need_params):
+    b, h, w = z.shape  # an output not needed: a distinct empty tensor (outputs never alias)
+    return (z.new_empty((b, h, w) if need_z else 0),
+            z.new_empty((b, 3, h, w) if need_normals and normals is not None else 0),
+            z.new_empty((b, NPARAM) if need_params else 0))
+
+
+@vjp_op.register_fake
+def _(g, z, normals, mask, params, offsets, weights, total, soft, need_z, need_normals,
+      need_params):
+    return _vjp_outputs(z, normals, need_z, need_normals, need_params)
+
+
+def _grads(g, z, normals, mask, params, offsets, weights, total, soft, needs):
+    """Gradients of z, normals and params (None where not needed) through the VJP op."""
+    nz, nn, np_ = needs
+    gz, gn, gp = vjp_op(g.contiguous(), z, normals, mask, params, offsets, weights, total, soft,
+                        nz, nn and normals is not None, np_)
+    if np_ and params.dim() == 1:  # shared by the batch: the items' gradients add up
+        gp = gp.sum(0)
+    return (gz if nz else None, gn if nn and normals is not None else None,
+            gp if np_ else None)
+
+
+def _setup(ctx, inputs, output):
+    z, normals, mask, params, offsets, weights, total, soft = inputs
+    ctx.save_for_backward(z, normals, mask, params, offsets, weights)
+    ctx.total, ctx.soft = total, soft
+
+
+def _backward(ctx, g):
+    z, normals, mask, params, offsets, weights = ctx.saved_tensors
+    needs = (ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[3])
+    gz, gn, gp = _grads(g, z, normals, mask, params, offsets, weights, ctx.total, ctx.soft,
+                        needs)
+    return gz, gn, None, gp, None, None, None, None
+
+
+hdao_op.register_autograd(_backward, setup_context=_setup)
+
+
+@torch.library.custom_op("hdao_diff::hdao_jvp", mutates_args=(), device_types="cpu")
+def jvp_op(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | None,
+           params: torch.Tensor, offsets: torch.Tensor, weights: torch.Tensor, total: float,
+           soft: bool, t_z: torch.Tensor | None, t_normals: torch.Tensor | None,
+           t_params: torch.Tensor | None) -> torch.Tensor:
+    """The tangent of ao (B, H, W) for one tangent per input laid out like it (None: zero),
+    in one native call (an op, so that functorch hands it plain tensors)."""
+    lib = _dispatch.native_library(required=True)
+    z, normals, params, offsets, weights = _dense(z, normals, params, offsets, weights)
+    tz, tn, tp = _dense(t_z, t_normals if normals is not None else None, t_params)
+    if tp is None:  # the kernel reads a parameter tangent always: a shared zero one
+        tp = z.new_zeros(NPARAM)
+    m = _mask_ptr(mask)
+    t_ao = torch.empty_like(z)
+    hw = z.shape[-2] * z.shape[-1]
+    ts = lib.hdao_strides(z=hw if tz is not None and tz.dim() == 3 else 0,
+                          normals=3 * hw if tn is not None and tn.dim() == 4 else 0, mask=0,
+                          params=NPARAM if tp is not None and tp.dim() == 2 else 0)
+    cfg = _config(lib, z, normals, m, offsets, weights, total, soft)
+    _check(lib, _entry(lib, "jvp", z.dtype)(
+        ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
+        _ptr(normals), _ptr(m), _ptr(params), 1, ts, _ptr(tz), _ptr(tn), _ptr(tp), None,
+        _ptr(t_ao)))
+    return t_ao
+
+
+@jvp_op.register_fake
+def _(z, normals, mask, params, offsets, weights, total, soft, t_z, t_normals, t_params):
+    return torch.empty_like(z)
+
+
+class _Native(torch.autograd.Function):
+    """The op in eager: reverse mode through the VJP op, forward mode through the JVP kernel,
+    double backward through the plain loop."""
+
+    @staticmethod
+    def forward(z, normals, mask, params, rec, temperature):
+        return hdao_op(z, normals, mask, params, *_recipe(rec), temperature is not None)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        z, normals, mask, params, rec, temperature = inputs
+        ctx.save_for_backward(z, normals, mask, params)
+        ctx.save_for_forward(z, normals, mask, params)
+        ctx.rec, ctx.temperature = rec, temperature
+
+    @staticmethod
+    def backward(ctx, g):
+        z, normals, mask, params = ctx.saved_tensors
+        needs = (ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[3])
+        if torch.is_grad_enabled():  # create_graph: differentiate the plain loop instead
+            return (*_plain_grads(ctx.rec, ctx.temperature, g, z, normals, mask, params, needs),
+                    None, None)
+        gz, gn, gp = _grads(g, z, normals, mask, params, *_recipe(ctx.rec),
+                            ctx.temperature is not None, needs)
+        return gz, gn, None, gp, None, None
+
+    @staticmethod
+    def jvp(ctx, tz, tn, _tm, tp, _rec, _t):
+        z, normals, mask, params = ctx.saved_tensors
+        return jvp_op(z, normals, mask, params, *_recipe(ctx.rec), ctx.temperature is not None,
+                      tz, tn, tp)
+
+
+def _recipe(rec: Recipe):
+    """offsets, weights and total of a recipe as the op's operands."""
+    return (torch.tensor(rec.gathers, dtype=torch.int32).reshape(-1, 2),
+            torch.as_tensor(rec.weights, dtype=torch.float64), float(rec.total))
+
+
+def _plain(rec, temperature, z, normals, mask, params):
+    """The shared kernel's plain loop on the op's operands (double backward)."""
+    p = params.unbind(-1)
+    if params.dim() == 2:  # per-item parameters broadcast over (H, W)
+        p = [x[:, None, None] for x in p]
+    return _kernel.hdao_kernel(
+        _ops, z, rec, p[0], p[1], p[2], normals=normals,
+        normal_scale=None if normals is None else p[3],
+        accept_angle=None if normals is None else p[4],
+        mask=mask, temperature=temperature, gather_loop=_kernel.plain_gather_loop)
+
+
+def _plain_grads(rec, temperature, g, z, normals, mask, params, needs):
+    inputs = [x for x, n in zip((z, normals, params), needs, strict=True) if n]
+    ao = _plain(rec, temperature, z, normals, mask, params)
+    got = iter(torch.autograd.grad(ao, inputs, g, create_graph=True, allow_unused=True,
+                                   materialize_grads=True))
+    gz, gn, gp = (next(got) if n else None for n in needs)
+    return gz, gn, None, gp
+
+
+def hdao(z, rec: Recipe, reject, accept, intensity, *, normals=None, normal_scale=None,
+         accept_angle=None, mask=None, temperature=None):
+    """`_kernel.hdao_kernel`'s arguments (after the front-end's checks), on the native kernel."""
+    zero = torch.zeros((), dtype=z.dtype)
+    extra = (normal_scale, accept_angle) if normals is not None else (zero, zero)
+    t = zero if temperature is None else torch.tensor(float(temperature), dtype=z.dtype)
+    params = torch.stack([reject, accept, intensity, *extra, t])
+    if torch.compiler.is_compiling():  # reverse mode only: the op's registered autograd
+        return hdao_op(z, normals, mask, params, *_recipe(rec), temperature is not None)
+    return _Native.apply(z, normals, mask, params, rec, temperature)
+
+
+def hdao_kernel(kernel: str | None, ops, z, rec: Recipe, reject, accept, intensity, *,
+                gather_loop=None, **kw):
+    """`_kernel.hdao_kernel` on the kernel `_dispatch.choose` picks for z's device: native, or
+    the shared kernel with the fast `gather_loop` (compiled) or its plain loop (plain)."""
+    which = _dispatch.choose(kernel, z.device.type)
+    if which == "native":
+        return hdao(z, rec, reject, accept, intensity, **kw)
+    return _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
+                               gather_loop=gather_loop if which == "compiled" else None, **kw)
