@@ -336,8 +336,8 @@ def render(rows, lm, cfg, wall_s):
         "`extra MB`: torch VmHWM - VmRSS across the call; JAX XLA's temp_size_in_bytes. "
         "`first ms`: the first call (torch: includes torch.compile, cold cache; JAX: "
         "lower+compile). The plain JAX reference is the loop unrolled under jit: 0.5-1 s here "
-        "at 1024x768 q4 soft, far slower than the 0.066 s the issue quotes for its plain XLA "
-        "version, so its JAX speed-ups flatter the fast path; compare the absolute ms. "
+        "at 1024x768 q4 soft, slower than a hand-written plain XLA version would be, so its JAX "
+        "speed-ups flatter the fast path; compare the absolute ms. "
         "`plain-ftz` (torch only): the plain reference with subnormals flushed to zero "
         "(torch.set_flush_denormal(True), in its own process), for scale: part of the fast "
         "path's speed-up is that it never forms a subnormal number.",

@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import math
 
-from ._errors import NonFiniteError, ParameterError
+from ._errors import NonFiniteError, ParameterError, ShapeError
 from ._params import DEPTH_KINDS, check_choice, check_near_far
+
+
+def check_not_empty(shape: tuple[int, ...]) -> None:
+    """A depth buffer of any shape, but with at least one value (its range is checked)."""
+    if 0 in shape:
+        raise ShapeError(f"depth: expected at least one value, got shape {shape}")
 
 
 def check_depth_values(kind: str, has_nan, dmin, dmax, near, far) -> None:

@@ -23,7 +23,7 @@ from ._pattern import LANES, NORMAL_PAD, NORMAL_PAIRS, Recipe
 
 
 def _csum(x):
-    """Sum over axis -3, spelt out: XLA:CPU reduces a major axis ~500x slower than adding."""
+    """Sum over axis -3, spelt out: XLA:CPU reduces a major axis far slower than it adds."""
     out = x[..., 0, :, :]
     for i in range(1, x.shape[-3]):
         out = out + x[..., i, :, :]
@@ -165,8 +165,8 @@ def _pair_value(ops, p_a, p_b, cut):
 
     This is the product of the four sigmoids with one division instead of four, and it never
     forms a subnormal number: sigmoids of far-off samples underflow through the subnormal
-    range, where x86 arithmetic takes a microcode assist per operation (3-4x slower, torch on
-    CPU; XLA flushes subnormals to zero itself)."""
+    range, where x86 arithmetic takes a slow microcode assist per operation (torch on CPU; XLA
+    flushes subnormals to zero itself)."""
     prod = p_a * p_b
     big = 1.0 / cut
     return ops.where(prod < big, 1.0 / ops.clip(prod, None, big), 0.0)

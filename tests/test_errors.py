@@ -1,5 +1,5 @@
-"""Bad input to hdao / linearize_depth / resolve_msaa gets a typed error naming the argument
-(issue 5), in both backends; under `jax.jit` the value checks are `eqx.error_if` run-time
+"""Bad input to hdao / linearize_depth / resolve_msaa gets a typed error naming the argument,
+in both backends; under `jax.jit` the value checks are `eqx.error_if` run-time
 errors (torch.compile leaves them unchecked, documented in hdao_diff/torch/_ops.py)."""
 
 from __future__ import annotations
@@ -193,6 +193,12 @@ for b, mod, arr in (("t", hdt, lambda a: torch.as_tensor(np.asarray(a))[None, No
         (f"{b}-lin-int", (lambda m=mod, a=arr: m.linearize_depth(a(D.astype(np.int32)), 0.1,
                                                                  10.0, "hardware")),
          DTypeError, "depth"),
+        (f"{b}-lin-empty", (lambda m=mod, a=arr: m.linearize_depth(a(D[:0]), 0.1, 10.0,
+                                                                   "hardware")),
+         ShapeError, "depth"),
+        (f"{b}-lin-empty-linear", (lambda m=mod, a=arr: m.linearize_depth(a(D[:, :0]), 0.1, 10.0,
+                                                                          "linear")),
+         ShapeError, "depth"),
         (f"{b}-msaa-mode", (lambda m=mod, a=arr: m.resolve_msaa(a(Z[None]) if m is hdj
                                                                 else a(Z), "mean")),
          ParameterError, "mode"),
@@ -204,6 +210,11 @@ CASES += [
      "z_samples"),
     ("t-msaa-S0", lambda: hdt.resolve_msaa(torch.as_tensor(S)[None, :0]), ShapeError,
      "z_samples"),
+    ("t-msaa-H0", lambda: hdt.resolve_msaa(torch.as_tensor(S)[None, :, :0]), ShapeError,
+     "z_samples"),
+    ("t-msaa-W0", lambda: hdt.resolve_msaa(torch.as_tensor(S)[None, :, :, :0]), ShapeError,
+     "z_samples"),
+    ("j-msaa-H0", lambda: hdj.resolve_msaa(jnp.asarray(S[:, :0])), ShapeError, "z_samples"),
     ("t-msaa-int", lambda: hdt.resolve_msaa(torch.as_tensor(S).int()[None]), DTypeError,
      "z_samples"),
     ("t-msaa-nan", lambda: hdt.resolve_msaa(torch.as_tensor(S * np.nan)[None]), NonFiniteError,

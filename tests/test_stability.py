@@ -1,4 +1,4 @@
-"""Hard cases stay numerically stable, in both backends, for values and gradients (issue 5).
+"""Hard cases stay numerically stable, in both backends, for values and gradients.
 
 Sky / far plane in every encoding, huge and tiny depth jumps, scale invariance, temperature
 extremes, degenerate parameters, near plane and float32 linearisation precision, degenerate
@@ -375,8 +375,8 @@ def test_degenerate_parameters(backend, temperature):
 # Near plane, extreme far/near, float32 linearisation of hardware depth close to 1.
 # Measured (float32 buffer values, float32 linearisation vs the float64 formula on the same
 # values): relative error <= 2.2e-7 (about 2 ulps) at every depth, for far/near 1e3 .. 1e7, in
-# both encodings. Bound used: 4 ulps = 4.8e-7. (Before this issue the Q - d form lost up to 8%
-# at far/near = 1e7.) The buffer's own quantisation is separate: adjacent float32 hardware
+# both encodings. Bound used: 4 ulps = 4.8e-7. (The textbook Q - d form loses up to 8% at
+# far/near = 1e7.) The buffer's own quantisation is separate: adjacent float32 hardware
 # depths near 1 are 6e-8 apart, i.e. relative Z steps of 6e-8 * z * (far - near)/(far * near).
 
 LIN_RTOL32 = 4.8e-7

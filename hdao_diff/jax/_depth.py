@@ -16,6 +16,7 @@ def linearize_depth(depth: Float[ArrayLike, "..."], near: float, far: float, kin
                     ) -> Float[Array, "..."]:
     """Camera-space Z from a depth buffer (see `hdao_diff.torch.linearize_depth`)."""
     d = _ops.float_input("depth", depth)
+    _depth.check_not_empty(tuple(d.shape))
     has_nan = jnp.isnan(d).any()
     if not (_ops.is_traced(has_nan) or _ops.is_traced(d)):
         _depth.check_depth_values(kind, has_nan, d.min(), d.max(), near, far)
@@ -38,7 +39,7 @@ def resolve_msaa(z_samples: Float[ArrayLike, "S H W"], mode: str = "min") -> Flo
     z = _ops.no_nan("z_samples", _ops.float_input("z_samples", z_samples))
     if mode == "sample0":
         return z[0]
-    # pairwise, spelt out: XLA:CPU reduces a major axis ~100x slower (see _kernel._csum)
+    # pairwise, spelt out: XLA:CPU reduces a major axis far slower (see _kernel._csum)
     pick = jnp.minimum if mode == "min" else jnp.maximum
     out = z[0]
     for k in range(1, z.shape[0]):

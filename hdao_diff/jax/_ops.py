@@ -1,4 +1,5 @@
-"""The JAX primitives the shared kernel (`hdao_diff._kernel`) is written over."""
+"""JAX for the shared code: the primitives `hdao_diff._kernel` is written over, and the input
+conversions and checks (eager errors, `eqx.error_if` under jit) the operator and module use."""
 
 from __future__ import annotations
 

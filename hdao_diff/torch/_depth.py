@@ -17,6 +17,7 @@ def linearize_depth(depth: torch.Tensor, near: float, far: float, kind: str) -> 
     buffer holds camera Z already). Any shape; float64 stays float64, other floats give float32.
     """
     d = _ops.float_input("depth", depth)
+    _depth.check_not_empty(tuple(d.shape))
     if _ops.eager():
         dd = d.detach()
         _depth.check_depth_values(kind, dd.isnan().any(), dd.min(), dd.max(), near, far)
@@ -28,8 +29,7 @@ def resolve_msaa(z_samples: torch.Tensor, mode: str = "min") -> torch.Tensor:
     check_choice("mode", mode, MSAA_MODES)
     if not isinstance(z_samples, torch.Tensor):
         raise _ops.ShapeError(f"z_samples: expected a torch.Tensor, got {type(z_samples)}")
-    if z_samples.dim() != 4:
-        image_size("z_samples", tuple(z_samples.shape), ("B", "S"), 0)
+    image_size("z_samples", tuple(z_samples.shape), ("B", "S"), 0)
     if z_samples.shape[1] < 1:
         raise _ops.ShapeError(
             f"z_samples: expected S >= 1 samples at dim 1, got shape {tuple(z_samples.shape)}"

@@ -2,23 +2,23 @@
 
 The shared kernel (`hdao_diff._kernel`) keeps everything around the gather loop (padding, normal
 normalisation and gate, finish); this module replaces only the loop, through the kernel's
-`gather_loop` hook. Plain autograd would keep every sigmoid of every lane (~GBs at 1024x768);
+`gather_loop` hook. Plain autograd would keep every sigmoid of every lane for the backward;
 here the forward keeps only its inputs and the backward recomputes gather by gather, with the
 derivative of the soft valley test written out (`_kernel.pair_grads`). Its scatter to the
 sample texels lands in the padded gradient buffer; the replicate pad's own backward (autograd,
 outside) folds the border back.
 
-Two things make it fast on a CPU (measured at 1024x768, quality 4, docs/benchmarks.md):
+Two things make it fast on a CPU (docs/performance.md has the measurements):
 - the soft pair is evaluated in closed form without subnormal numbers (`_kernel.pair_value`):
   the sigmoids of far-off samples underflow through the subnormal range, where every x86
-  operation takes a microcode assist; avoiding them took one compiled gather from 13 to 3.8 ms;
+  operation takes a slow microcode assist;
 - every operand of a compiled gather is a 1-D slice of a flat, padded plane (`_Frame`), so
-  inductor runs each gather's backward as one fused loop instead of writing ~20 intermediate
-  planes to memory (forward+backward 4.1 -> 2.7x its forward).
+  inductor runs each gather's backward as one fused loop instead of writing some twenty
+  intermediate planes to memory.
 
 One gather is one function of symbolic offsets, compiled once by torch.compile (inductor) for
-every gather, quality and image size: the unrolled 20-gather graph fuses better but compiles in
-about a minute per (quality, mode), the per-gather one in seconds. This is the "compiled" kernel
+every gather, quality and image size: the unrolled 20-gather graph fuses better but takes far
+longer to compile, once per (quality, mode). This is the "compiled" kernel
 (`HDAO_KERNEL=compiled`, or "auto" on CUDA; see `hdao_diff._dispatch`): images of at least
 `COMPILE_MIN_PIXELS` run compiled, where it pays; smaller ones run the same functions eagerly.
 If inductor fails (e.g. no C++ toolchain), a warning says why and the eager functions run.

@@ -1,4 +1,5 @@
-"""The torch primitives the shared kernel (`hdao_diff._kernel`) is written over."""
+"""torch for the shared code: the primitives `hdao_diff._kernel` is written over, and the input
+conversions and checks the operator and the module use."""
 
 from __future__ import annotations
 
