@@ -94,9 +94,14 @@ HDAO_INLINE float vexp(float x) {
   return fma_(y, scale, scale);
 }
 
+// sig: the sigmoids' exp argument bound. exp: the reflected forward's bound on its exp
+// arguments; margin: how far inside it 2 / T must stay (log of the dtype's epsilon, rounded
+// up), so that a clamped sample's reflection is still 0 or 1 to working precision.
 template <class T> struct Lim;
-template <> struct Lim<double> { static constexpr double sig = 700.0; };
-template <> struct Lim<float> { static constexpr float sig = 80.0f; };
+template <> struct Lim<double> {
+  static constexpr double sig = 700.0, exp = 700.0, margin = 40.0;
+};
+template <> struct Lim<float> { static constexpr float sig = 80.0f, exp = 86.0f, margin = 20.0f; };
 
 // sigmoid(x), its exp argument clamped so that neither overflow nor a subnormal result occurs.
 template <class T> HDAO_INLINE T sigmoid(T x) {
@@ -182,11 +187,16 @@ template <class T> struct Item {
   T iang;
   // soft_scales derivatives
   T dia_dm, dm_da, dm_dr, dir_dr, diang_daa;
+  // The reflected forward (see `reflect_tile`): exp(2 a ia), exp(-2 r ir), and whether they
+  // and the sample exponentials stay in range at this temperature.
+  bool reflect;
+  T c1, c2;
 };
 
 // Scratch a row needs, per participating thread.
 template <class T> struct Rows {
   T *zc, *znc, *occ, *Sc, *Scn, *Sa, *Sr, *Sia, *Sir, *Sns, *cAz, *cBz, *cAn, *cBn, *G, *Tk;
+  T *occT, *Dp, *Dn, *Dd;  // tile-sized: occlusion sums; the reflected forward's denominators
 };
 constexpr int kRowBufs = 15;  // arrays before Tk
 
@@ -211,6 +221,7 @@ template <class T> struct Call {
   T* gnh;  // VJP: gradient of unit normals (3, H, W)
   T* scratch;  // per-slot row buffers
   int64_t row_stride;  // elements of scratch per slot
+  int tk_rows;         // rows of Tk (JVP tangents)
   double* part;        // per-tile partial sums (kParts each)
   // JVP
   int kc;  // tangents in this chunk
@@ -237,6 +248,9 @@ template <class T> Rows<T> rows_of(const Call<T>& k, int slot) {
   T** f[] = {&r.zc, &r.znc, &r.occ, &r.Sc, &r.Scn, &r.Sa, &r.Sr, &r.Sia,
              &r.Sir, &r.Sns, &r.cAz, &r.cBz, &r.cAn, &r.cBn, &r.G, &r.Tk};
   for (int i = 0; i < kRowBufs + 1; ++i) *f[i] = b + i * W;
+  T* t = b + (kRowBufs + k.tk_rows) * W;
+  const int64_t tw = (int64_t)k.tile * W;
+  r.occT = t, r.Dp = t + tw, r.Dn = t + 2 * tw, r.Dd = t + 3 * tw;
   return r;
 }
 
@@ -283,7 +297,13 @@ template <class T> int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const
     const T af = (T)k.c->angle_floor;
     it.iang = T(1) / (it.temp * mx(one_m, af));
     it.diang_daa = one_m >= af ? it.temp * it.iang * it.iang : T(0);
+    const double span = 2.0 * (double)mx(it.accept * sp.ia, it.reject * sp.ir);
+    it.reflect = span <= (double)(Lim<T>::exp - Lim<T>::margin);
+    it.c1 = it.reflect ? vexp(T(2) * it.accept * sp.ia) : T(0);
+    it.c2 = it.reflect ? vexp(T(-2) * it.reject * sp.ir) : T(0);
   } else {
+    it.reflect = false;
+    it.c1 = it.c2 = T(0);
     sp.ia = sp.ir = it.iang = T(0);
     it.dia_dm = it.dm_da = it.dm_dr = it.dir_dr = it.diang_daa = T(0);
   }
@@ -451,6 +471,142 @@ template <class T, bool SOFT, bool NORM> void value_row(const Call<T>& k, int i,
   }
 }
 
+// The soft forward with half the exponentials. Pixel p's twin pair at offset o is
+// 1 / (D(d_A) D(d_B)), D(d) = (1 + e1)(1 + e2), with d_A = z_p - z_{p+o} and d_B = z_p - z_{p-o}:
+// d_B is minus the A depth of pixel q = p - o, so its e's follow from q's: e1' = c1 / e1,
+// e2' = c2 / e2 (c1 = exp(2 a ia), c2 = exp(-2 r ir)) and D(d_B) = (e1 + c1)(e2 + c2) / (e1 e2).
+// Pass 1 computes q's e's once per texel (for the tile's rows, D of their A samples; for the
+// rows their B samples lie on, the reflected numerator and denominator); pass 2 combines them.
+// Where p - o leaves the image the B sample is clamped: computed directly. Exponent arguments
+// are clamped to +-Lim::exp (not the cutoff), which `set_item` checks keeps c1, c2 in range.
+template <class T, bool ZF, bool CLAMP, bool P, bool M>
+HDAO_INLINE void reflect_pass1(int j0, int j1, int dx, int W, const T* zu, const T* za, T* dp,
+                               T* dn, T* dd, const Item<T>& it) {
+  const T L = Lim<T>::exp;
+  const Soft<T>& sp = it.sp;
+  T* __restrict op = dp;
+  T* __restrict on = dn;
+  T* __restrict od = dd;
+#pragma GCC ivdep
+  for (int j = j0; j < j1; ++j) {
+    const int ja = CLAMP ? clampi((int64_t)j + dx, W) : j + dx;
+    T c = zu[j], a = za[ja];
+    if (ZF) c = finite(c) ? c : T(0), a = finite(a) ? a : T(0);
+    const T d = c - a;
+    const T e1 = vexp(mn(mx((sp.a - d) * sp.ia, -L), L));
+    const T e2 = vexp(mn(mx((d - sp.r) * sp.ir, -L), L));
+    if (P) op[j] = (T(1) + e1) * (T(1) + e2);
+    if (M) on[j] = e1 * e2, od[j] = (e1 + it.c1) * (e2 + it.c2);
+  }
+}
+
+template <class T, bool ZF, bool CLAMP>
+HDAO_INLINE void reflect_pass1_row(int dx, int W, const T* zu, const T* za, T* dp, T* dn, T* dd,
+                                   const Item<T>& it, int j0, int j1) {
+  if (dp && dn) reflect_pass1<T, ZF, CLAMP, true, true>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
+  else if (dp) reflect_pass1<T, ZF, CLAMP, true, false>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
+  else reflect_pass1<T, ZF, CLAMP, false, true>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
+}
+
+// Pass 2, one row: occ += w * value, the B term reflected (REFL) or direct (clamped reads).
+template <class T, bool ZF, bool REFL, bool CLAMP>
+HDAO_INLINE void reflect_pass2(int j0, int j1, int dx, int W, T w, const T* fa, const T* fb,
+                               const T* zc, const T* zb, const T* dp, const T* dn, const T* dd,
+                               T* occ, const Item<T>& it) {
+  const T L = Lim<T>::exp;
+  const Soft<T>& sp = it.sp;
+  T* __restrict o = occ;
+#pragma GCC ivdep
+  for (int j = j0; j < j1; ++j) {
+    const int ja = CLAMP ? clampi((int64_t)j + dx, W) : j + dx;
+    const int jb = CLAMP ? clampi((int64_t)j - dx, W) : j - dx;
+    const T ff = (finite(fa[ja]) & finite(fb[jb])) ? w : T(0);
+    T v;
+    if (REFL) {
+      const T t = dp[j] * dd[jb];
+      const T num = dn[jb];
+      v = t < sp.big * num ? num / t : T(0);
+    } else {
+      T c = zc[j], b = zb[jb];
+      if (ZF) c = finite(c) ? c : T(0), b = finite(b) ? b : T(0);
+      const T d = c - b;
+      const T e1 = vexp(mn(mx((sp.a - d) * sp.ia, -L), L));
+      const T e2 = vexp(mn(mx((d - sp.r) * sp.ir, -L), L));
+      const T prod = dp[j] * ((T(1) + e1) * (T(1) + e2));
+      const T v0 = T(1) / mn(prod, sp.big);
+      v = prod < sp.big ? v0 : T(0);
+    }
+    o[j] += ff * v;
+  }
+}
+
+template <class T, bool NORM> void reflect_tile(const Call<T>& k, int r0, int r1,
+                                                const Rows<T>& R) {
+  const int W = k.W, H = k.H;
+  const Item<T>& it = k.it;
+  const int64_t nr = r1 - r0;
+  memset(R.occT, 0, sizeof(T) * nr * W);
+  for (int s = 0; s < k.n_smp; ++s) {
+    const Sample& sm = k.smp[s];
+    const int dx = sm.dx, dy = sm.dy;
+    const T w = (T)sm.w;
+    const Cols c = interior(dx, W);
+    for (int path = 0; path < (NORM ? 2 : 1); ++path) {
+      const T* src = path ? k.zn : it.z;
+      const bool zf = path == 0;
+      const int u0 = mx(mn(r0, r0 - dy), 0), u1 = mn(mx(r1, r1 - dy), H);
+      for (int u = u0; u < u1; ++u) {
+        const bool inT = u >= r0 && u < r1, inM = u >= r0 - dy && u < r1 - dy;
+        const T* zu = src + (int64_t)u * W;
+        const T* za = src + (int64_t)clampi((int64_t)u + dy, H) * W;
+        T* dp = inT ? R.Dp + (u - r0) * (int64_t)W : nullptr;
+        T* dn = inM ? R.Dn + (u - (r0 - dy)) * (int64_t)W : nullptr;
+        T* dd = inM ? R.Dd + (u - (r0 - dy)) * (int64_t)W : nullptr;
+        if (zf) {
+          reflect_pass1_row<T, true, true>(dx, W, zu, za, dp, dn, dd, it, 0, c.lo);
+          reflect_pass1_row<T, true, false>(dx, W, zu, za, dp, dn, dd, it, c.lo, c.hi);
+          reflect_pass1_row<T, true, true>(dx, W, zu, za, dp, dn, dd, it, c.hi, W);
+        } else {
+          reflect_pass1_row<T, false, true>(dx, W, zu, za, dp, dn, dd, it, 0, c.lo);
+          reflect_pass1_row<T, false, false>(dx, W, zu, za, dp, dn, dd, it, c.lo, c.hi);
+          reflect_pass1_row<T, false, true>(dx, W, zu, za, dp, dn, dd, it, c.hi, W);
+        }
+      }
+      for (int i = r0; i < r1; ++i) {
+        const int64_t rbr = (int64_t)i - dy;
+        const bool refl = rbr >= 0 && rbr < H;
+        const int64_t ra = clampi((int64_t)i + dy, H), rb = clampi(rbr, H);
+        const T* fa = it.z + ra * W;
+        const T* fb = it.z + rb * W;
+        const T* zc = src + (int64_t)i * W;
+        const T* zb = src + rb * W;
+        const T* dp = R.Dp + (i - r0) * (int64_t)W;
+        const T* dn = refl ? R.Dn + (rb - (r0 - dy)) * (int64_t)W : nullptr;
+        const T* dd = refl ? R.Dd + (rb - (r0 - dy)) * (int64_t)W : nullptr;
+        T* occ = R.occT + (i - r0) * (int64_t)W;
+#define HDAO_P2(ZF)                                                                              \
+  reflect_pass2<T, ZF, false, true>(0, c.lo, dx, W, w, fa, fb, zc, zb, dp, dn, dd, occ, it);   \
+  if (refl)                                                                                     \
+    reflect_pass2<T, ZF, true, false>(c.lo, c.hi, dx, W, w, fa, fb, zc, zb, dp, dn, dd, occ,   \
+                                      it);                                                      \
+  else                                                                                          \
+    reflect_pass2<T, ZF, false, false>(c.lo, c.hi, dx, W, w, fa, fb, zc, zb, dp, dn, dd, occ,  \
+                                       it);                                                     \
+  reflect_pass2<T, ZF, false, true>(c.hi, W, dx, W, w, fa, fb, zc, zb, dp, dn, dd, occ, it);
+        if (zf) {
+          HDAO_P2(true)
+        } else {
+          HDAO_P2(false)
+        }
+#undef HDAO_P2
+      }
+    }
+  }
+}
+
+// The occlusion sums of rows [r0, r1) into R.occT.
+template <class T> void occ_tile(const Call<T>& k, int r0, int r1, const Rows<T>& R);
+
 // Values and derivative coefficients (soft only): per pixel the sums occ, Sc (centre Z), Scn
 // (centre zn), Sa, Sr, Sia, Sir (parameters), Sns (sample nhat_z, for normal_scale); per sample
 // the coefficients cA*, cB* of the sample texels (z and zn paths), left in R for `post`.
@@ -549,15 +705,28 @@ template <class T> void occ_row(const Call<T>& k, int i, const Rows<T>& R) {
   }
 }
 
+template <class T> void occ_tile(const Call<T>& k, int r0, int r1, const Rows<T>& R) {
+  if (k.soft && k.it.reflect) {
+    if (k.normals) reflect_tile<T, true>(k, r0, r1, R);
+    else reflect_tile<T, false>(k, r0, r1, R);
+    return;
+  }
+  for (int i = r0; i < r1; ++i) {
+    occ_row(k, i, R);
+    memcpy(R.occT + (int64_t)(i - r0) * k.W, R.occ, sizeof(T) * k.W);
+  }
+}
+
 template <class T> void forward_task(void* ctx, int64_t t, int slot) {
   Call<T>& k = *(Call<T>*)ctx;
   const Rows<T> R = rows_of(k, slot);
   const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
+  occ_tile(k, r0, r1, R);
   for (int i = r0; i < r1; ++i) {
-    occ_row(k, i, R);
     const int64_t o = (int64_t)i * k.W;
+    const T* occr = R.occT + (int64_t)(i - r0) * k.W;
     for (int j = 0; j < k.W; ++j) {
-      T occ = R.occ[j];
+      T occ = occr[j];
       if (k.normals) occ = occ * gate_at(k, i, j).G;
       const T x = occ * k.it.q;
       const T ao = T(1) - mn(mx(x, T(0)), T(1));
@@ -587,7 +756,7 @@ template <class T> struct Setup {
 };
 
 template <class T> bool setup(Call<T>& k, Setup<T>& su, const hdao_config* c, int n_threads,
-                              int64_t n_planes, int64_t row_bufs, int tile) {
+                              int64_t n_planes, int tk_rows, int tile) {
   k.c = c;
   k.H = c->h, k.W = c->w;
   k.HW = (int64_t)c->h * c->w;
@@ -612,7 +781,8 @@ template <class T> bool setup(Call<T>& k, Setup<T>& su, const hdao_config* c, in
     su.planes = malloc(sizeof(T) * (size_t)(n_planes * k.HW));
     if (!su.planes) return false;
   }
-  k.row_stride = row_bufs * k.W;
+  k.tk_rows = mx(tk_rows, 1);
+  k.row_stride = (int64_t)(kRowBufs + k.tk_rows + 4 * tile) * k.W;
   su.scratch = malloc(sizeof(T) * (size_t)(k.row_stride * k.n_threads));
   su.part = (double*)calloc((size_t)(k.n_tiles * kParts), sizeof(double));
   if (!su.scratch || !su.part) return false;
@@ -639,13 +809,15 @@ int row_reach(const hdao_config* c) {
 }
 
 constexpr int kTileRows = 4;  // forward / JVP tiles: no scatter, small for load balance
+// The reflected soft forward computes its tile's B rows again as halo rows: taller tiles.
+int forward_tile(const hdao_config* c) { return c->soft ? 32 : kTileRows; }
 
 template <class T>
 int32_t forward(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, const T* z,
                 const T* n, const uint8_t* m, const T* p, T* ao) {
   Call<T> k;
   Setup<T> su;
-  if (!setup(k, su, c, n_threads, c->has_normals ? 4 : 0, kRowBufs + 1, kTileRows))
+  if (!setup(k, su, c, n_threads, c->has_normals ? 4 : 0, 1, forward_tile(c)))
     return kNoMemory;
   k.nh = (T*)su.planes;
   k.zn = k.nh ? k.nh + 3 * k.HW : nullptr;
@@ -739,19 +911,21 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
   const int W = k.W;
   const int64_t HW = k.HW;
   const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
+  // The value as the forward computes it (the same bits); the derivative pass below
+  // recomputes it along the way, but only its coefficients are used.
+  occ_tile(k, r0, r1, R);
   for (int i = r0; i < r1; ++i) {
     if (k.soft) {
       JvpPost<T> post{&k, &R, k.tz != nullptr, k.dzn != nullptr};
       for (int q = 0; q < k.kc; ++q) memset(R.Tk + (int64_t)q * W, 0, sizeof(T) * W);
       if (k.normals) grad_row<T, true>(k, i, R, post);
       else grad_row<T, false>(k, i, R, post);
-    } else {
-      occ_row(k, i, R);
     }
     const int64_t o = (int64_t)i * W;
+    const T* occr = R.occT + (int64_t)(i - r0) * W;
     for (int j = 0; j < W; ++j) {
       const int64_t p = o + j;
-      const T occ = R.occ[j];
+      const T occ = occr[j];
       Gate<T> g;
       T occt = occ;
       if (k.normals) {
@@ -817,7 +991,7 @@ int32_t jvp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, 
   const bool spatial = normals && (t_z || t_n);
   const int kc = (int)mn<int64_t>(K, kMaxChunk);
   const int64_t planes = normals ? 4 + (spatial ? kc : 0) : 0;
-  if (!setup(k, su, c, n_threads, planes, kRowBufs + 1 + mx(kc, 1), kTileRows)) return kNoMemory;
+  if (!setup(k, su, c, n_threads, planes, kc, forward_tile(c))) return kNoMemory;
   k.nh = (T*)su.planes;
   k.zn = k.nh ? k.nh + 3 * k.HW : nullptr;
   T* dzn = spatial ? k.nh + 4 * k.HW : nullptr;
@@ -866,12 +1040,13 @@ template <class T> void vjp_fwd_task(void* ctx, int64_t t, int slot) {
   const Item<T>& it = k.it;
   const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
   double a_i = 0.0;
+  occ_tile(k, r0, r1, R);
   for (int i = r0; i < r1; ++i) {
-    occ_row(k, i, R);
     const int64_t o = (int64_t)i * k.W;
+    const T* occr = R.occT + (int64_t)(i - r0) * k.W;
     for (int j = 0; j < k.W; ++j) {
       const int64_t p = o + j;
-      const T occ = R.occ[j];
+      const T occ = occr[j];
       const T G = k.normals ? gate_at(k, i, j).G : T(1);
       const T occt = k.normals ? occ * G : occ;
       const T x = occt * it.q;
@@ -1002,7 +1177,7 @@ int32_t vjp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, 
   // planes: cpx; with normals nhat (3), zn, gG, gzn (when scattering), gnh (3, when need_n)
   const int64_t planes = 1 + (normals ? 5 + (scatter ? 1 : 0) + (need_n ? 3 : 0) : 0);
   const int tile = mx(2 * row_reach(c), 2);
-  if (!setup(k, su, c, n_threads, planes, kRowBufs + 1, tile)) return kNoMemory;
+  if (!setup(k, su, c, n_threads, planes, 1, tile)) return kNoMemory;
   T* pl = (T*)su.planes;
   k.cpx = pl, pl += k.HW;
   k.nh = k.zn = k.gG = k.gzn = k.gnh = nullptr;
