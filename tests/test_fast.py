@@ -74,7 +74,7 @@ def _torch_fast(torch, q, ks, t, zt, nt, mt, ps):
 
     kw = {} if nt is None else {"normal_scale": ps[3], "accept_angle": ps[4]}
     return hdt.hdao(zt, *ps[:3], quality=q, kernel_scale=ks, normals=nt, mask=mt,
-                    temperature=t, **kw)
+                    temperature=t, kernel="compiled", **kw)
 
 
 def _torch_plain(torch, q, ks, t, zt, nt, mt, ps):
@@ -92,7 +92,6 @@ def _torch_plain(torch, q, ks, t, zt, nt, mt, ps):
 
 @pytest.mark.parametrize("name,q,ks,normals,mask,t", CASES, ids=IDS)
 def test_torch_values_and_reverse_mode(torch, monkeypatch, name, q, ks, normals, mask, t):
-    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
     results = []
     for f in (_torch_fast, _torch_plain):
         zt, nt, mt, ps = _torch_inputs(torch, normals, mask)
@@ -117,7 +116,6 @@ def test_torch_values_and_reverse_mode(torch, monkeypatch, name, q, ks, normals,
 def test_torch_depth_only_backward(torch, monkeypatch, name, q, ks, normals, mask, t):
     """Parameters that need no gradient (e.g. the module's buffers): the backward leaves their
     terms out, and the depth and normal gradients are unchanged."""
-    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
     results = []
     for f in (_torch_fast, _torch_plain):
         zt, nt, mt, ps = _torch_inputs(torch, normals, mask)
@@ -134,7 +132,6 @@ def test_torch_depth_only_backward(torch, monkeypatch, name, q, ks, normals, mas
 
 @pytest.mark.parametrize("name,q,ks,normals,mask,t", CASES[:2], ids=IDS[:2])
 def test_torch_forward_mode(torch, monkeypatch, name, q, ks, normals, mask, t):
-    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
     zt, nt, mt, ps = _torch_inputs(torch, normals, mask)
     primals = [zt, *([nt] if nt is not None else []), *ps]
     gen = torch.Generator().manual_seed(1)
@@ -157,7 +154,6 @@ def test_torch_forward_mode(torch, monkeypatch, name, q, ks, normals, mask, t):
 
 def test_torch_gradcheck_and_gradgradcheck(torch, monkeypatch):
     """The hand-written backward (gradcheck) and the create_graph fallback (gradgradcheck)."""
-    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
     import hdao_diff.torch as hdt
 
     z = torch.tensor(scenes.random_field(5, 6, seed=2))[None, None].requires_grad_(True)
@@ -177,7 +173,6 @@ def test_torch_float32_closed_form_is_as_accurate_as_sigmoids(torch, monkeypatch
     is as close to float64 as the plain kernel's float32 sigmoids are, values and gradients,
     on the same float32-rounded inputs. Steep temperatures put most samples far out on the
     sigmoids' tails, where the dropping happens."""
-    monkeypatch.setenv("HDAO_TORCH_COMPILE", "0")
     out = {}
     for key, f, dt in (("fast", _torch_fast, torch.float32), ("plain", _torch_plain, torch.float32),
                        ("ref", _torch_plain, torch.float64)):
@@ -205,15 +200,15 @@ def test_torch_compiled_path_matches(torch, monkeypatch):
     from hdao_diff.torch import _fused
 
     results = []
-    for mode in ("1", "0"):
-        monkeypatch.setenv("HDAO_TORCH_COMPILE", mode)
+    for min_pixels in (0, _fused.COMPILE_MIN_PIXELS):  # compiled at every size, then eager
+        monkeypatch.setattr(_fused, "COMPILE_MIN_PIXELS", min_pixels)
         zt, nt, mt, ps = _torch_inputs(torch, True, False)
         for x in (zt, nt, *ps):
             x.requires_grad_(True)
         ao = _torch_fast(torch, 2, (1.0, 1.0), 0.2, zt, nt, mt, ps)
         grads = torch.autograd.grad(ao.sum(), [zt, nt, *ps])
         results.append((ao.detach(), grads))
-        if mode == "1":
+        if min_pixels == 0:
             assert not _fused._compiled.get("broken"), _fused._compiled.get("broken")
     (a1, g1), (a0, g0) = results
     _close(a1, a0, "compiled values")
@@ -245,7 +240,7 @@ def _jax_fns(jax, q, ks, normals, mask, t):
     def fast(z, p):
         kw = {} if n is None else {"normals": n, "normal_scale": p[3], "accept_angle": p[4]}
         return hdj.hdao(z, p[0], p[1], p[2], quality=q, kernel_scale=ks, mask=m,
-                        temperature=t, **kw)
+                        temperature=t, kernel="compiled", **kw)
 
     def plain(z, p):
         return _kernel.hdao_kernel(
