@@ -95,13 +95,16 @@ HDAO_INLINE float vexp(float x) {
 }
 
 // sig: the sigmoids' exp argument bound. exp: the reflected forward's bound on its exp
-// arguments; margin: how far inside it 2 / T must stay (log of the dtype's epsilon, rounded
-// up), so that a clamped sample's reflection is still 0 or 1 to working precision.
+// arguments; 2 / T must stay below exp - lim - margin so that a clamped sample's reflection is
+// dropped (or rounds 1 + e to 1) exactly as the direct test. sky: the value planes' stand-in
+// for a sky texel, so far in front that every pair with a sky sample is dropped.
 template <class T> struct Lim;
 template <> struct Lim<double> {
-  static constexpr double sig = 700.0, exp = 700.0, margin = 40.0;
+  static constexpr double sig = 700.0, exp = 700.0, margin = 5.0, sky = -1e300;
 };
-template <> struct Lim<float> { static constexpr float sig = 80.0f, exp = 86.0f, margin = 20.0f; };
+template <> struct Lim<float> {
+  static constexpr float sig = 80.0f, exp = 86.0f, margin = 5.0f, sky = -1e30f;
+};
 
 // sigmoid(x), its exp argument clamped so that neither overflow nor a subnormal result occurs.
 template <class T> HDAO_INLINE T sigmoid(T x) {
@@ -117,12 +120,6 @@ template <class T> struct Soft {
   T lim, lim1;     // -log(cut), -log(cut) + 1
   T big;           // 1 / cut
 };
-
-template <class T> HDAO_INLINE T hard_pair(T dA, T dB, T a, T r) {
-  const T pa = (dA > a) & (dA < r) ? T(1) : T(0);
-  const T pb = (dB > a) & (dB < r) ? T(1) : T(0);
-  return pa * pb;
-}
 
 template <class T> HDAO_INLINE T soft_pair(T dA, T dB, const Soft<T>& s) {
   const T e1a = vexp(mn(mx((s.a - dA) * s.ia, -s.lim), s.lim1));
@@ -212,6 +209,7 @@ template <class T> struct Call {
   int64_t n_tiles;
   Item<T> it;
   // planes (per item)
+  T* zs;   // value plane: z, sky as the sentinel (H, W)
   T* nh;   // unit normals (3, H, W)
   T* zn;   // normal-offset Z (H, W)
   T* dzn;  // JVP: spatial tangents of zn (KC, H, W)
@@ -298,7 +296,7 @@ template <class T> int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const
     it.iang = T(1) / (it.temp * mx(one_m, af));
     it.diang_daa = one_m >= af ? it.temp * it.iang * it.iang : T(0);
     const double span = 2.0 * (double)mx(it.accept * sp.ia, it.reject * sp.ir);
-    it.reflect = span <= (double)(Lim<T>::exp - Lim<T>::margin);
+    it.reflect = span <= (double)Lim<T>::exp - lim - (double)Lim<T>::margin;
     it.c1 = it.reflect ? vexp(T(2) * it.accept * sp.ia) : T(0);
     it.c2 = it.reflect ? vexp(T(-2) * it.reject * sp.ir) : T(0);
   } else {
@@ -320,9 +318,14 @@ template <class T> HDAO_INLINE T inv_len(T x, T y, T z, bool& pass) {
   return T(1) / sqrt_(mx(sq, T(1e-30)));
 }
 
-template <class T> void prep_normals_rows(Call<T>& k, int r0, int r1, bool unit) {
+// The value planes of rows [r0, r1): zs = z with sky replaced by the sentinel and, with
+// normals, zn = zf + nhat_z * normal_scale (the sentinel on sky) and (if `unit`) nhat itself.
+template <class T> void value_planes(Call<T>& k, int r0, int r1, bool unit) {
   const int64_t HW = k.HW, W = k.W;
   const Item<T>& it = k.it;
+  for (int64_t j = (int64_t)r0 * W; j < (int64_t)r1 * W; ++j)
+    k.zs[j] = finite(it.z[j]) ? it.z[j] : Lim<T>::sky;
+  if (!k.normals) return;
   for (int i = r0; i < r1; ++i) {
     const int64_t o = (int64_t)i * W;
     if (unit) {
@@ -335,7 +338,7 @@ template <class T> void prep_normals_rows(Call<T>& k, int r0, int r1, bool unit)
     }
     for (int64_t j = o; j < o + W; ++j) {
       const T zz = it.z[j];
-      k.zn[j] = (finite(zz) ? zz : T(0)) + k.nh[2 * HW + j] * it.ns;
+      k.zn[j] = finite(zz) ? zz + k.nh[2 * HW + j] * it.ns : Lim<T>::sky;
     }
   }
 }
@@ -426,48 +429,53 @@ template <class T> void centre_row(const Call<T>& k, int i, const Rows<T>& R) {
   if (k.normals) memcpy(R.znc, k.zn + (int64_t)i * k.W, sizeof(T) * k.W);
 }
 
-// Values only: occ[j] += w * (v_z + v_zn).
+// Values only: occ[j] += w * (v_z + v_zn), reading the value planes (`value_planes`: sky is a
+// far-in-front sentinel there, so a sky sample's pair is exactly 0 without a test).
 template <class T, bool SOFT, bool NORM, bool CLAMP>
-HDAO_INLINE void value_cols(int j0, int j1, int dx, int W, T w, const T* zA, const T* zB,
-                            const T* nA, const T* nB, const Rows<T>& R, const Item<T>& it) {
-  T* __restrict occ = R.occ;
-  const T* __restrict zc = R.zc;
-  const T* __restrict znc = R.znc;
+HDAO_INLINE void value_cols(int j0, int j1, int dx, int W, T w, const T* zc, const T* zA,
+                            const T* zB, const T* nc, const T* nA, const T* nB, T* occ,
+                            const Item<T>& it) {
+  T* __restrict o = occ;
 #pragma GCC ivdep
   for (int j = j0; j < j1; ++j) {
     const int ja = CLAMP ? clampi((int64_t)j + dx, W) : j + dx;
     const int jb = CLAMP ? clampi((int64_t)j - dx, W) : j - dx;
-    const T za = zA[ja], zb = zB[jb];
-    const bool fa = finite(za), fb = finite(zb);
-    const T ff = (fa & fb) ? w : T(0);
-    const T a = fa ? za : T(0), b = fb ? zb : T(0);
-    T v = SOFT ? soft_pair(zc[j] - a, zc[j] - b, it.sp)
-               : hard_pair(zc[j] - a, zc[j] - b, it.sp.a, it.sp.r);
-    if (NORM) {
-      const T c = znc[j];
-      v = v + (SOFT ? soft_pair(c - nA[ja], c - nB[jb], it.sp)
-                    : hard_pair(c - nA[ja], c - nB[jb], it.sp.a, it.sp.r));
+    const T c = zc[j];
+    if (SOFT) {
+      T v = soft_pair(c - zA[ja], c - zB[jb], it.sp);
+      if (NORM) v = v + soft_pair(nc[j] - nA[ja], nc[j] - nB[jb], it.sp);
+      o[j] += w * v;
+    } else {  // w * v for v in {0, 1, 2}, as selects (the sum of two w's is exact)
+      const T a = it.sp.a, r = it.sp.r;
+      const T dA = c - zA[ja], dB = c - zB[jb];
+      T v = ((dA > a) & (dA < r) & (dB > a) & (dB < r)) ? w : T(0);
+      if (NORM) {
+        const T eA = nc[j] - nA[ja], eB = nc[j] - nB[jb];
+        v = v + (((eA > a) & (eA < r) & (eB > a) & (eB < r)) ? w : T(0));
+      }
+      o[j] += v;
     }
-    occ[j] += ff * v;
   }
 }
 
 template <class T, bool SOFT, bool NORM> void value_row(const Call<T>& k, int i, const Rows<T>& R) {
   const int W = k.W;
-  centre_row(k, i, R);
   for (int j = 0; j < W; ++j) R.occ[j] = T(0);
+  const T* zc = k.zs + (int64_t)i * W;
+  const T* nc = NORM ? k.zn + (int64_t)i * W : nullptr;
   for (int s = 0; s < k.n_smp; ++s) {
     const Sample& sm = k.smp[s];
     const int64_t ra = clampi((int64_t)i + sm.dy, k.H), rb = clampi((int64_t)i - sm.dy, k.H);
-    const T* zA = k.it.z + ra * W;
-    const T* zB = k.it.z + rb * W;
+    const T* zA = k.zs + ra * W;
+    const T* zB = k.zs + rb * W;
     const T* nA = NORM ? k.zn + ra * W : nullptr;
     const T* nB = NORM ? k.zn + rb * W : nullptr;
     const Cols c = interior(sm.dx, W);
     const T w = (T)sm.w;
-    value_cols<T, SOFT, NORM, true>(0, c.lo, sm.dx, W, w, zA, zB, nA, nB, R, k.it);
-    value_cols<T, SOFT, NORM, false>(c.lo, c.hi, sm.dx, W, w, zA, zB, nA, nB, R, k.it);
-    value_cols<T, SOFT, NORM, true>(c.hi, W, sm.dx, W, w, zA, zB, nA, nB, R, k.it);
+    value_cols<T, SOFT, NORM, true>(0, c.lo, sm.dx, W, w, zc, zA, zB, nc, nA, nB, R.occ, k.it);
+    value_cols<T, SOFT, NORM, false>(c.lo, c.hi, sm.dx, W, w, zc, zA, zB, nc, nA, nB, R.occ,
+                                     k.it);
+    value_cols<T, SOFT, NORM, true>(c.hi, W, sm.dx, W, w, zc, zA, zB, nc, nA, nB, R.occ, k.it);
   }
 }
 
@@ -478,8 +486,9 @@ template <class T, bool SOFT, bool NORM> void value_row(const Call<T>& k, int i,
 // Pass 1 computes q's e's once per texel (for the tile's rows, D of their A samples; for the
 // rows their B samples lie on, the reflected numerator and denominator); pass 2 combines them.
 // Where p - o leaves the image the B sample is clamped: computed directly. Exponent arguments
-// are clamped to +-Lim::exp (not the cutoff), which `set_item` checks keeps c1, c2 in range.
-template <class T, bool ZF, bool CLAMP, bool P, bool M>
+// are clamped to +-Lim::exp (not the cutoff); `set_item` enables this only at temperatures
+// where a clamped reflection is still dropped exactly (sky samples included).
+template <class T, bool CLAMP, bool P, bool M>
 HDAO_INLINE void reflect_pass1(int j0, int j1, int dx, int W, const T* zu, const T* za, T* dp,
                                T* dn, T* dd, const Item<T>& it) {
   const T L = Lim<T>::exp;
@@ -490,9 +499,7 @@ HDAO_INLINE void reflect_pass1(int j0, int j1, int dx, int W, const T* zu, const
 #pragma GCC ivdep
   for (int j = j0; j < j1; ++j) {
     const int ja = CLAMP ? clampi((int64_t)j + dx, W) : j + dx;
-    T c = zu[j], a = za[ja];
-    if (ZF) c = finite(c) ? c : T(0), a = finite(a) ? a : T(0);
-    const T d = c - a;
+    const T d = zu[j] - za[ja];
     const T e1 = vexp(mn(mx((sp.a - d) * sp.ia, -L), L));
     const T e2 = vexp(mn(mx((d - sp.r) * sp.ir, -L), L));
     if (P) op[j] = (T(1) + e1) * (T(1) + e2);
@@ -500,43 +507,39 @@ HDAO_INLINE void reflect_pass1(int j0, int j1, int dx, int W, const T* zu, const
   }
 }
 
-template <class T, bool ZF, bool CLAMP>
+template <class T, bool CLAMP>
 HDAO_INLINE void reflect_pass1_row(int dx, int W, const T* zu, const T* za, T* dp, T* dn, T* dd,
                                    const Item<T>& it, int j0, int j1) {
-  if (dp && dn) reflect_pass1<T, ZF, CLAMP, true, true>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
-  else if (dp) reflect_pass1<T, ZF, CLAMP, true, false>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
-  else reflect_pass1<T, ZF, CLAMP, false, true>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
+  if (dp && dn) reflect_pass1<T, CLAMP, true, true>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
+  else if (dp) reflect_pass1<T, CLAMP, true, false>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
+  else reflect_pass1<T, CLAMP, false, true>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
 }
 
 // Pass 2, one row: occ += w * value, the B term reflected (REFL) or direct (clamped reads).
-template <class T, bool ZF, bool REFL, bool CLAMP>
-HDAO_INLINE void reflect_pass2(int j0, int j1, int dx, int W, T w, const T* fa, const T* fb,
-                               const T* zc, const T* zb, const T* dp, const T* dn, const T* dd,
-                               T* occ, const Item<T>& it) {
+template <class T, bool REFL, bool CLAMP>
+HDAO_INLINE void reflect_pass2(int j0, int j1, int dx, int W, T w, const T* zc, const T* zb,
+                               const T* dp, const T* dn, const T* dd, T* occ,
+                               const Item<T>& it) {
   const T L = Lim<T>::exp;
   const Soft<T>& sp = it.sp;
   T* __restrict o = occ;
 #pragma GCC ivdep
   for (int j = j0; j < j1; ++j) {
-    const int ja = CLAMP ? clampi((int64_t)j + dx, W) : j + dx;
     const int jb = CLAMP ? clampi((int64_t)j - dx, W) : j - dx;
-    const T ff = (finite(fa[ja]) & finite(fb[jb])) ? w : T(0);
     T v;
     if (REFL) {
       const T t = dp[j] * dd[jb];
       const T num = dn[jb];
       v = t < sp.big * num ? num / t : T(0);
     } else {
-      T c = zc[j], b = zb[jb];
-      if (ZF) c = finite(c) ? c : T(0), b = finite(b) ? b : T(0);
-      const T d = c - b;
+      const T d = zc[j] - zb[jb];
       const T e1 = vexp(mn(mx((sp.a - d) * sp.ia, -L), L));
       const T e2 = vexp(mn(mx((d - sp.r) * sp.ir, -L), L));
       const T prod = dp[j] * ((T(1) + e1) * (T(1) + e2));
       const T v0 = T(1) / mn(prod, sp.big);
       v = prod < sp.big ? v0 : T(0);
     }
-    o[j] += ff * v;
+    o[j] += w * v;
   }
 }
 
@@ -552,8 +555,7 @@ template <class T, bool NORM> void reflect_tile(const Call<T>& k, int r0, int r1
     const T w = (T)sm.w;
     const Cols c = interior(dx, W);
     for (int path = 0; path < (NORM ? 2 : 1); ++path) {
-      const T* src = path ? k.zn : it.z;
-      const bool zf = path == 0;
+      const T* src = path ? k.zn : k.zs;
       const int u0 = mx(mn(r0, r0 - dy), 0), u1 = mn(mx(r1, r1 - dy), H);
       for (int u = u0; u < u1; ++u) {
         const bool inT = u >= r0 && u < r1, inM = u >= r0 - dy && u < r1 - dy;
@@ -562,43 +564,24 @@ template <class T, bool NORM> void reflect_tile(const Call<T>& k, int r0, int r1
         T* dp = inT ? R.Dp + (u - r0) * (int64_t)W : nullptr;
         T* dn = inM ? R.Dn + (u - (r0 - dy)) * (int64_t)W : nullptr;
         T* dd = inM ? R.Dd + (u - (r0 - dy)) * (int64_t)W : nullptr;
-        if (zf) {
-          reflect_pass1_row<T, true, true>(dx, W, zu, za, dp, dn, dd, it, 0, c.lo);
-          reflect_pass1_row<T, true, false>(dx, W, zu, za, dp, dn, dd, it, c.lo, c.hi);
-          reflect_pass1_row<T, true, true>(dx, W, zu, za, dp, dn, dd, it, c.hi, W);
-        } else {
-          reflect_pass1_row<T, false, true>(dx, W, zu, za, dp, dn, dd, it, 0, c.lo);
-          reflect_pass1_row<T, false, false>(dx, W, zu, za, dp, dn, dd, it, c.lo, c.hi);
-          reflect_pass1_row<T, false, true>(dx, W, zu, za, dp, dn, dd, it, c.hi, W);
-        }
+        reflect_pass1_row<T, true>(dx, W, zu, za, dp, dn, dd, it, 0, c.lo);
+        reflect_pass1_row<T, false>(dx, W, zu, za, dp, dn, dd, it, c.lo, c.hi);
+        reflect_pass1_row<T, true>(dx, W, zu, za, dp, dn, dd, it, c.hi, W);
       }
       for (int i = r0; i < r1; ++i) {
         const int64_t rbr = (int64_t)i - dy;
         const bool refl = rbr >= 0 && rbr < H;
-        const int64_t ra = clampi((int64_t)i + dy, H), rb = clampi(rbr, H);
-        const T* fa = it.z + ra * W;
-        const T* fb = it.z + rb * W;
+        const int64_t rb = clampi(rbr, H);
         const T* zc = src + (int64_t)i * W;
         const T* zb = src + rb * W;
         const T* dp = R.Dp + (i - r0) * (int64_t)W;
         const T* dn = refl ? R.Dn + (rb - (r0 - dy)) * (int64_t)W : nullptr;
         const T* dd = refl ? R.Dd + (rb - (r0 - dy)) * (int64_t)W : nullptr;
         T* occ = R.occT + (i - r0) * (int64_t)W;
-#define HDAO_P2(ZF)                                                                              \
-  reflect_pass2<T, ZF, false, true>(0, c.lo, dx, W, w, fa, fb, zc, zb, dp, dn, dd, occ, it);   \
-  if (refl)                                                                                     \
-    reflect_pass2<T, ZF, true, false>(c.lo, c.hi, dx, W, w, fa, fb, zc, zb, dp, dn, dd, occ,   \
-                                      it);                                                      \
-  else                                                                                          \
-    reflect_pass2<T, ZF, false, false>(c.lo, c.hi, dx, W, w, fa, fb, zc, zb, dp, dn, dd, occ,  \
-                                       it);                                                     \
-  reflect_pass2<T, ZF, false, true>(c.hi, W, dx, W, w, fa, fb, zc, zb, dp, dn, dd, occ, it);
-        if (zf) {
-          HDAO_P2(true)
-        } else {
-          HDAO_P2(false)
-        }
-#undef HDAO_P2
+        reflect_pass2<T, false, true>(0, c.lo, dx, W, w, zc, zb, dp, dn, dd, occ, it);
+        if (refl) reflect_pass2<T, true, false>(c.lo, c.hi, dx, W, w, zc, zb, dp, dn, dd, occ, it);
+        else reflect_pass2<T, false, false>(c.lo, c.hi, dx, W, w, zc, zb, dp, dn, dd, occ, it);
+        reflect_pass2<T, false, true>(c.hi, W, dx, W, w, zc, zb, dp, dn, dd, occ, it);
       }
     }
   }
@@ -738,7 +721,7 @@ template <class T> void forward_task(void* ctx, int64_t t, int slot) {
 template <class T> void prep_task(void* ctx, int64_t t, int) {
   Call<T>& k = *(Call<T>*)ctx;
   const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
-  prep_normals_rows(k, r0, r1, k.phase == 0);
+  value_planes(k, r0, r1, k.phase == 0);
 }
 
 // Shared set-up: samples, tiles, planes, scratch. Returns false when out of memory.
@@ -817,18 +800,17 @@ int32_t forward(const hdao_config* c, int n_threads, int64_t batch, hdao_strides
                 const T* n, const uint8_t* m, const T* p, T* ao) {
   Call<T> k;
   Setup<T> su;
-  if (!setup(k, su, c, n_threads, c->has_normals ? 4 : 0, 1, forward_tile(c)))
+  if (!setup(k, su, c, n_threads, c->has_normals ? 5 : 1, 1, forward_tile(c)))
     return kNoMemory;
-  k.nh = (T*)su.planes;
-  k.zn = k.nh ? k.nh + 3 * k.HW : nullptr;
+  k.zs = (T*)su.planes;
+  k.nh = k.normals ? k.zs + k.HW : nullptr;
+  k.zn = k.normals ? k.zs + 4 * k.HW : nullptr;
   for (int64_t b = 0; b < batch; ++b) {
     const int32_t st = set_item(k, b, s, z, n, m, p);
     if (st) return st;
     k.ao = ao + b * k.HW;
-    if (k.normals) {
-      k.phase = (b == 0 || s.normals != 0) ? 0 : 1;  // unit normals shared across the batch
-      parallel_for(k.n_threads, k.n_tiles, prep_task<T>, &k);
-    }
+    k.phase = (b == 0 || s.normals != 0) ? 0 : 1;  // unit normals shared across the batch
+    parallel_for(k.n_threads, k.n_tiles, prep_task<T>, &k);
     parallel_for(k.n_threads, k.n_tiles, forward_task<T>, &k);
   }
   return kOk;
@@ -888,7 +870,7 @@ template <class T> struct JvpPost {
 template <class T> void jvp_prep_task(void* ctx, int64_t t, int) {
   Call<T>& k = *(Call<T>*)ctx;
   const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
-  prep_normals_rows(k, r0, r1, true);
+  value_planes(k, r0, r1, true);
   if (!k.dzn) return;
   const int64_t HW = k.HW;
   for (int q = 0; q < k.kc; ++q)
@@ -990,11 +972,12 @@ int32_t jvp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, 
   const bool normals = c->has_normals != 0;
   const bool spatial = normals && (t_z || t_n);
   const int kc = (int)mn<int64_t>(K, kMaxChunk);
-  const int64_t planes = normals ? 4 + (spatial ? kc : 0) : 0;
+  const int64_t planes = 1 + (normals ? 4 + (spatial ? kc : 0) : 0);
   if (!setup(k, su, c, n_threads, planes, kc, forward_tile(c))) return kNoMemory;
-  k.nh = (T*)su.planes;
-  k.zn = k.nh ? k.nh + 3 * k.HW : nullptr;
-  T* dzn = spatial ? k.nh + 4 * k.HW : nullptr;
+  k.zs = (T*)su.planes;
+  k.nh = normals ? k.zs + k.HW : nullptr;
+  k.zn = normals ? k.zs + 4 * k.HW : nullptr;
+  T* dzn = spatial ? k.zs + 5 * k.HW : nullptr;
   // parameter tangents of chunk items, padded to full rows (temperature ignored)
   for (int64_t b = 0; b < batch; ++b) {
     const int32_t st = set_item(k, b, s, z, n, m, p);
@@ -1009,7 +992,7 @@ int32_t jvp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, 
       k.tao = t_ao + (b * K + q0) * k.HW;
       k.dzn = dzn;
       k.phase = q0 == 0 ? 0 : 1;  // ao written once
-      if (normals) parallel_for(k.n_threads, k.n_tiles, jvp_prep_task<T>, &k);
+      parallel_for(k.n_threads, k.n_tiles, jvp_prep_task<T>, &k);
       parallel_for(k.n_threads, k.n_tiles, jvp_task<T>, &k);
       if (K == 0) break;
     }
@@ -1027,10 +1010,8 @@ template <class T> void zero_task(void* ctx, int64_t t, int) {
   if (k.gzn) memset(k.gzn + p0, 0, sizeof(T) * (p1 - p0));
   if (k.gnh)
     for (int c = 0; c < 3; ++c) memset(k.gnh + c * k.HW + p0, 0, sizeof(T) * (p1 - p0));
-  if (k.normals) {
-    const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
-    prep_normals_rows(k, r0, r1, k.phase == 0);
-  }
+  const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
+  value_planes(k, r0, r1, k.phase == 0);
 }
 
 // Pass 1: the forward per pixel, then d loss / d occlusion sum (cpx) and d loss / d gate.
@@ -1174,12 +1155,13 @@ int32_t vjp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, 
   const bool normals = c->has_normals != 0;
   const bool need_n = normals && g_n;
   const bool scatter = g_z || need_n;
-  // planes: cpx; with normals nhat (3), zn, gG, gzn (when scattering), gnh (3, when need_n)
-  const int64_t planes = 1 + (normals ? 5 + (scatter ? 1 : 0) + (need_n ? 3 : 0) : 0);
+  // planes: cpx, zs; with normals nhat (3), zn, gG, gzn (when scattering), gnh (3, need_n)
+  const int64_t planes = 2 + (normals ? 5 + (scatter ? 1 : 0) + (need_n ? 3 : 0) : 0);
   const int tile = mx(2 * row_reach(c), 2);
   if (!setup(k, su, c, n_threads, planes, 1, tile)) return kNoMemory;
   T* pl = (T*)su.planes;
   k.cpx = pl, pl += k.HW;
+  k.zs = pl, pl += k.HW;
   k.nh = k.zn = k.gG = k.gzn = k.gnh = nullptr;
   if (normals) {
     k.nh = pl, pl += 3 * k.HW;
