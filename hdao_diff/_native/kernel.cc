@@ -423,12 +423,6 @@ HDAO_INLINE Cols interior(int dx, int W) {
   return {lo, hi};
 }
 
-template <class T> void centre_row(const Call<T>& k, int i, const Rows<T>& R) {
-  const T* zr = k.it.z + (int64_t)i * k.W;
-  for (int j = 0; j < k.W; ++j) R.zc[j] = finite(zr[j]) ? zr[j] : T(0);
-  if (k.normals) memcpy(R.znc, k.zn + (int64_t)i * k.W, sizeof(T) * k.W);
-}
-
 // Values only: occ[j] += w * (v_z + v_zn), reading the value planes (`value_planes`: sky is a
 // far-in-front sentinel there, so a sky sample's pair is exactly 0 without a test).
 template <class T, bool SOFT, bool NORM, bool CLAMP>
@@ -590,14 +584,14 @@ template <class T, bool NORM> void reflect_tile(const Call<T>& k, int r0, int r1
 // The occlusion sums of rows [r0, r1) into R.occT.
 template <class T> void occ_tile(const Call<T>& k, int r0, int r1, const Rows<T>& R);
 
-// Values and derivative coefficients (soft only): per pixel the sums occ, Sc (centre Z), Scn
-// (centre zn), Sa, Sr, Sia, Sir (parameters), Sns (sample nhat_z, for normal_scale); per sample
-// the coefficients cA*, cB* of the sample texels (z and zn paths), left in R for `post`.
+// Derivative coefficients (soft only), on the value planes (a sky sample's pair and all its
+// derivatives are exactly 0): per pixel the sums Sc (centre Z), Scn (centre zn), Sa, Sr, Sia,
+// Sir (parameters), Sns (sample nhat_z, for normal_scale); per sample the coefficients cA*,
+// cB* of the sample texels (z and zn paths), left in R for `post`.
 template <class T, bool NORM, bool CLAMP>
-HDAO_INLINE void grad_cols(int j0, int j1, int dx, int W, T w, const T* zA, const T* zB,
-                           const T* nA, const T* nB, const T* uA, const T* uB, const Rows<T>& R,
-                           const Item<T>& it) {
-  T* __restrict occ = R.occ;
+HDAO_INLINE void grad_cols(int j0, int j1, int dx, int W, T w, const T* zc, const T* zA,
+                           const T* zB, const T* znc, const T* nA, const T* nB, const T* uA,
+                           const T* uB, const Rows<T>& R, const Item<T>& it) {
   T* __restrict Sc = R.Sc;
   T* __restrict Scn = R.Scn;
   T* __restrict Sa = R.Sa;
@@ -609,34 +603,27 @@ HDAO_INLINE void grad_cols(int j0, int j1, int dx, int W, T w, const T* zA, cons
   T* __restrict cBz = R.cBz;
   T* __restrict cAn = R.cAn;
   T* __restrict cBn = R.cBn;
-  const T* __restrict zc = R.zc;
-  const T* __restrict znc = R.znc;
 #pragma GCC ivdep
   for (int j = j0; j < j1; ++j) {
     const int ja = CLAMP ? clampi((int64_t)j + dx, W) : j + dx;
     const int jb = CLAMP ? clampi((int64_t)j - dx, W) : j - dx;
-    const T za = zA[ja], zb = zB[jb];
-    const bool fa = finite(za), fb = finite(zb);
-    const T ff = (fa & fb) ? w : T(0);
-    const T a = fa ? za : T(0), b = fb ? zb : T(0);
-    const PairD<T> d = soft_pair_d(zc[j] - a, zc[j] - b, it.sp);
-    T v = d.v, ga = d.ga, gr = d.gr, gia = d.gia, gir = d.gir;
-    const T cA = ff * d.gA, cB = ff * d.gB;
+    const PairD<T> d = soft_pair_d(zc[j] - zA[ja], zc[j] - zB[jb], it.sp);
+    T ga = d.ga, gr = d.gr, gia = d.gia, gir = d.gir;
+    const T cA = w * d.gA, cB = w * d.gB;
     if (NORM) {
       const T c = znc[j];
       const PairD<T> e = soft_pair_d(c - nA[ja], c - nB[jb], it.sp);
-      v = v + e.v, ga = ga + e.ga, gr = gr + e.gr, gia = gia + e.gia, gir = gir + e.gir;
-      const T dA = ff * e.gA, dB = ff * e.gB;
+      ga = ga + e.ga, gr = gr + e.gr, gia = gia + e.gia, gir = gir + e.gir;
+      const T dA = w * e.gA, dB = w * e.gB;
       Scn[j] += dA + dB;
       Sns[j] += dA * uA[ja] + dB * uB[jb];
       cAn[j] = dA, cBn[j] = dB;
     }
-    occ[j] += ff * v;
     Sc[j] += cA + cB;
-    Sa[j] += ff * ga;
-    Sr[j] += ff * gr;
-    Sia[j] += ff * gia;
-    Sir[j] += ff * gir;
+    Sa[j] += w * ga;
+    Sr[j] += w * gr;
+    Sia[j] += w * gia;
+    Sir[j] += w * gir;
     cAz[j] = cA, cBz[j] = cB;
   }
 }
@@ -645,24 +632,26 @@ HDAO_INLINE void grad_cols(int j0, int j1, int dx, int W, T w, const T* zA, cons
 template <class T, bool NORM, class Post>
 void grad_row(const Call<T>& k, int i, const Rows<T>& R, Post& post) {
   const int W = k.W;
-  centre_row(k, i, R);
-  T* zero[] = {R.occ, R.Sc, R.Scn, R.Sa, R.Sr, R.Sia, R.Sir, R.Sns};
+  T* zero[] = {R.Sc, R.Scn, R.Sa, R.Sr, R.Sia, R.Sir, R.Sns};
   for (T* p : zero) memset(p, 0, sizeof(T) * W);
   const T* u = NORM ? k.nh + 2 * k.HW : nullptr;
+  const T* zc = k.zs + (int64_t)i * W;
+  const T* znc = NORM ? k.zn + (int64_t)i * W : nullptr;
   for (int s = 0; s < k.n_smp; ++s) {
     const Sample& sm = k.smp[s];
     const int64_t ra = clampi((int64_t)i + sm.dy, k.H), rb = clampi((int64_t)i - sm.dy, k.H);
-    const T* zA = k.it.z + ra * W;
-    const T* zB = k.it.z + rb * W;
+    const T* zA = k.zs + ra * W;
+    const T* zB = k.zs + rb * W;
     const T* nA = NORM ? k.zn + ra * W : nullptr;
     const T* nB = NORM ? k.zn + rb * W : nullptr;
     const T* uA = NORM ? u + ra * W : nullptr;
     const T* uB = NORM ? u + rb * W : nullptr;
     const Cols c = interior(sm.dx, W);
     const T w = (T)sm.w;
-    grad_cols<T, NORM, true>(0, c.lo, sm.dx, W, w, zA, zB, nA, nB, uA, uB, R, k.it);
-    grad_cols<T, NORM, false>(c.lo, c.hi, sm.dx, W, w, zA, zB, nA, nB, uA, uB, R, k.it);
-    grad_cols<T, NORM, true>(c.hi, W, sm.dx, W, w, zA, zB, nA, nB, uA, uB, R, k.it);
+    grad_cols<T, NORM, true>(0, c.lo, sm.dx, W, w, zc, zA, zB, znc, nA, nB, uA, uB, R, k.it);
+    grad_cols<T, NORM, false>(c.lo, c.hi, sm.dx, W, w, zc, zA, zB, znc, nA, nB, uA, uB, R,
+                              k.it);
+    grad_cols<T, NORM, true>(c.hi, W, sm.dx, W, w, zc, zA, zB, znc, nA, nB, uA, uB, R, k.it);
     post(sm, ra, rb, c);
   }
 }
