@@ -52,6 +52,13 @@ def compute_dtype_name(dtype_name: str) -> str:
     return "float64" if dtype_name == "float64" else "float32"
 
 
+def bad_values(xp, a, finite: bool):
+    """(the forbidden values of a, what is expected): NaN and -inf; with finite, +inf too."""
+    if finite:
+        return ~xp.isfinite(a), "finite values (no NaN or inf)"
+    return xp.isnan(a) | (a == -xp.inf), "no NaN or -inf values"
+
+
 def check_array(name: str, x: object, ops) -> None:
     """x is an array of the backend `ops` (`ops.is_array`; `ops.ARRAY` says which)."""
     if not ops.is_array(x):

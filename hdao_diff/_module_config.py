@@ -16,6 +16,7 @@ from typing import Any
 from ._checks import check_array, check_float, image_size, same_size
 from ._errors import ParameterError, ShapeError
 from ._params import (
+    DEFAULTS,
     DEPTH_KINDS,
     MSAA_MODES,
     PARAM_NAMES,
@@ -81,6 +82,36 @@ def setup(values: tuple[float, ...], quality, kernel_scale, depth_kind, near, fa
     )
     return Setup(options, to_unconstrained(v, learnable),
                  {n: v[n] for n in PARAM_NAMES if n not in learnable})
+
+
+def constructor(store: Callable[[Any, Setup, Any], None]) -> Callable[..., None]:
+    """The modules' one `__init__` (the same signature for both): it checks the arguments
+    (`setup`), then `store(self, setup, blur)` keeps them the backend's way."""
+
+    def __init__(
+        self,
+        reject_radius: float = DEFAULTS["reject_radius"],
+        accept_radius: float = DEFAULTS["accept_radius"],
+        intensity: float = DEFAULTS["intensity"],
+        normal_scale: float = DEFAULTS["normal_scale"],
+        accept_angle: float = DEFAULTS["accept_angle"],
+        *,
+        quality: int = 4,
+        kernel_scale: tuple[float, float] | None = None,
+        depth_kind: str = "linear",
+        near: float | None = None,
+        far: float | None = None,
+        msaa_resolve: str = "min",
+        temperature: float | None = None,
+        learnable: str | Iterable[str] | None = DEFAULT_LEARNABLE,
+        blur: bool | int | Mapping[str, Any] | None = None,
+    ) -> None:
+        st = setup((reject_radius, accept_radius, intensity, normal_scale, accept_angle),
+                   quality, kernel_scale, depth_kind, near, far, msaa_resolve, temperature,
+                   learnable)
+        store(self, st, blur)
+
+    return __init__
 
 
 def kernel_scale_at(

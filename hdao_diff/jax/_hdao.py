@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .._checks import check_bool, image_size, same_size
-from .._params import DEFAULTS, check_temperature
-from .._pattern import check_kernel_scale, recipe
+from .. import _frontend
+from .._params import DEFAULTS
 from . import _gathers, _native, _ops
 
 
@@ -32,50 +30,7 @@ def hdao(
     `eqx.error_if` run-time errors under `jit`. Unlike torch, `temperature` may also be a traced
     scalar, so a temperature schedule (the fit's continuation) reuses one compiled function.
     """
-    if not hasattr(z, "shape"):
-        raise _ops.ShapeError(f"z: expected a JAX or NumPy array, got {type(z).__name__}")
-    image_size("z", tuple(z.shape), (), 0)
-    z = _ops.float_input("z", z)
-    z = _ops.no_nan("z", z)
-    h, w = z.shape
-    if _ops.is_traced(temperature):
-        t = _ops.positive(jnp.asarray(temperature, dtype=z.dtype), "temperature")
-    else:
-        t = check_temperature(temperature)
-    rec = recipe(quality, check_kernel_scale(kernel_scale, w, h))
-    reject = _ops.scalar("reject_radius", reject_radius, z)
-    accept = _ops.scalar("accept_radius", accept_radius, z)
-    inten = _ops.scalar("intensity", intensity, z)
-    n = ns = ang = None
-    if normals is not None:
-        if not hasattr(normals, "shape"):
-            raise _ops.ShapeError(f"normals: expected an array, got {type(normals).__name__}")
-        image_size("normals", tuple(normals.shape), (), 3)
-        same_size("normals", tuple(normals.shape[1:]), "z", (h, w))
-        n = _ops.float_input("normals", normals, z.dtype)
-        n = _ops.no_nan("normals", n, finite=True)
-        ns = _ops.scalar("normal_scale", normal_scale, z)
-        ang = _ops.scalar("accept_angle", accept_angle, z)
-    m = None
-    if mask is not None:
-        if not hasattr(mask, "shape"):
-            raise _ops.ShapeError(f"mask: expected an array, got {type(mask).__name__}")
-        image_size("mask", tuple(mask.shape), (), 0)
-        same_size("mask", tuple(mask.shape), "z", (h, w))
-        check_bool("mask", _ops.kind(mask), mask.dtype)
-        m = jnp.asarray(mask)
-    return _native.hdao_kernel(
-        kernel,
-        _ops,
-        z,
-        rec,
-        reject,
-        accept,
-        inten,
-        normals=n,
-        normal_scale=ns,
-        accept_angle=ang,
-        mask=m,
-        temperature=t,
-        gather_loop=_gathers.gather_loop,
-    )
+    a = _frontend.prepare(_ops, (), False, z, reject_radius, accept_radius, intensity, quality,
+                          kernel_scale, normals, normal_scale, accept_angle, mask, temperature)
+    return _native.hdao_kernel(kernel, _ops, *a.args, gather_loop=_gathers.gather_loop,
+                               **a.kwargs)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from typing import Any
 
 import equinox as eqx
@@ -11,7 +10,6 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .. import _module_config
 from .._errors import ParameterError
-from .._params import DEFAULTS
 from .._reparam import from_unconstrained
 from . import _ops
 from ._depth import linearize_depth, resolve_msaa
@@ -45,37 +43,19 @@ class HDAO(_module_config.ModuleBase, eqx.Module):
 
     _backend = _module_config.Backend(_ops, linearize_depth, resolve_msaa, hdao, (), False)
 
-    def __init__(
-        self,
-        reject_radius: float = DEFAULTS["reject_radius"],
-        accept_radius: float = DEFAULTS["accept_radius"],
-        intensity: float = DEFAULTS["intensity"],
-        normal_scale: float = DEFAULTS["normal_scale"],
-        accept_angle: float = DEFAULTS["accept_angle"],
-        *,
-        quality: int = 4,
-        kernel_scale: tuple[float, float] | None = None,
-        depth_kind: str = "linear",
-        near: float | None = None,
-        far: float | None = None,
-        msaa_resolve: str = "min",
-        temperature: float | None = None,
-        learnable: str | Iterable[str] | None = _module_config.DEFAULT_LEARNABLE,
-        blur: None = None,
-    ) -> None:
+    def _store(self, st: _module_config.Setup, blur) -> None:
         if blur is not None and blur is not False:
             raise ParameterError(
                 "blur: not available in the equinox module (the blur is kornia's joint "
                 "bilateral filter, torch-only); apply a blur to the AO yourself"
             )
-        st = _module_config.setup((reject_radius, accept_radius, intensity, normal_scale,
-                                   accept_angle), quality, kernel_scale, depth_kind, near, far,
-                                  msaa_resolve, temperature, learnable)
         for k, v in st.options.items():
             setattr(self, k, v)
         self.u = {n: jnp.asarray(v, dtype=float) for n, v in st.u.items()}
         self.fixed = st.fixed
         self.blur = None
+
+    __init__ = _module_config.constructor(_store)
 
     def values(self) -> dict[str, Any]:
         """The five current parameter values, differentiable w.r.t. `u`."""

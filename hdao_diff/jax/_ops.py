@@ -8,9 +8,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import check_float, compute_dtype_name
+from .._checks import bad_values, check_float, compute_dtype_name
 from .._errors import NonFiniteError, ParameterError, ShapeError
-from .._params import RANGES, check_param_value, in_range
+from .._params import RANGES, check_param_value, check_temperature, in_range
 
 xp = jnp
 
@@ -74,17 +74,12 @@ def float_input(name: str, a, dtype=None):
     return jnp.asarray(a, dtype=dtype)
 
 
-def no_nan(name: str, a, allow_neg_inf: bool = False, finite: bool = False):
-    """Eager: a typed error now. Traced (jit): an `eqx.error_if` that raises at run time.
-
-    finite=True forbids +inf too. Whether to check now is decided on `bad`, not on `a`: under
-    `jit` even a concrete (closed-over) array gives a traced `bad`.
+def no_nan(name: str, a, finite: bool = False):
+    """a, checked for NaN and -inf (and +inf when finite). Eager: a typed error now. Traced
+    (jit): an `eqx.error_if` that raises at run time. Whether to check now is decided on `bad`,
+    not on `a`: under `jit` even a concrete (closed-over) array gives a traced `bad`.
     """
-    if finite:
-        bad, what = ~jnp.isfinite(a), "finite values (no NaN or inf)"
-    else:
-        bad = jnp.isnan(a) if allow_neg_inf else jnp.isnan(a) | (a == -jnp.inf)
-        what = "no NaN values" if allow_neg_inf else "no NaN or -inf values"
+    bad, what = bad_values(jnp, a, finite)
     if is_traced(bad):
         return eqx.error_if(a, bad.any(), f"{name}: expected {what}")
     if bool(bad.any()):
@@ -106,9 +101,18 @@ def scalar(name: str, v, like):
     return eqx.error_if(a, ~in_range(name, a), f"{name}: expected {RANGES[name][3]} (finite)")
 
 
-def positive(a, name: str):
-    """A traced scalar that must be finite and > 0 (run-time error under jit)."""
-    return eqx.error_if(a, ~(jnp.isfinite(a) & (a > 0)), f"{name}: expected a finite value > 0")
+def temperature(value, like):
+    """None, a float > 0, or (unlike torch) a traced scalar, checked at run time under jit: a
+    temperature schedule then reuses one compiled function."""
+    if not is_traced(value):
+        return check_temperature(value)
+    t = jnp.asarray(value, dtype=like.dtype)
+    return eqx.error_if(t, ~(jnp.isfinite(t) & (t > 0)), "temperature: expected a finite value > 0")
+
+
+def on_device(x, like):
+    del like
+    return jnp.asarray(x)
 
 
 # --- what the shared checks and module code ask of a backend (`_checks`, `_module_config`) -----

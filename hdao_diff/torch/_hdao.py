@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_bool, image_size, same_size
-from .._params import DEFAULTS, check_temperature
-from .._pattern import check_kernel_scale, recipe
+from .. import _frontend
+from .._params import DEFAULTS
 from . import _fused, _native, _ops
 
 
@@ -42,55 +41,9 @@ def hdao(
     Returns:
         (B, 1, H, W) AO in [0, 1]; float64 for float64 input, else float32.
     """
-    if not isinstance(z, torch.Tensor):
-        raise _ops.ShapeError(f"z: expected a torch.Tensor, got {type(z).__name__}")
-    image_size("z", tuple(z.shape), ("B",), 1)
-    z = _ops.float_input("z", z)
-    _ops.no_nan("z", z)
-    b, _, h, w = z.shape
-    t = check_temperature(temperature)
-    rec = recipe(quality, check_kernel_scale(kernel_scale, w, h))
-    p = {
-        name: _ops.scalar(name, v, z)
-        for name, v in (
-            ("reject_radius", reject_radius),
-            ("accept_radius", accept_radius),
-            ("intensity", intensity),
-        )
-    }
-    n = None
-    if normals is not None:
-        if not isinstance(normals, torch.Tensor):
-            raise _ops.ShapeError(f"normals: expected a torch.Tensor, got {type(normals)}")
-        image_size("normals", tuple(normals.shape), ("B",), 3)
-        same_size("normals", (normals.shape[0], *normals.shape[2:]), "z", (b, h, w))
-        n = _ops.float_input("normals", normals, z.dtype)
-        _ops.no_nan("normals", n, allow_neg_inf=False)
-        if _ops.eager() and not bool(torch.isfinite(n).all()):
-            raise _ops.NonFiniteError("normals: expected finite values")
-        p["normal_scale"] = _ops.scalar("normal_scale", normal_scale, z)
-        p["accept_angle"] = _ops.scalar("accept_angle", accept_angle, z)
-    m = None
-    if mask is not None:
-        if not isinstance(mask, torch.Tensor):
-            raise _ops.ShapeError(f"mask: expected a torch.Tensor, got {type(mask)}")
-        image_size("mask", tuple(mask.shape), ("B",), 1)
-        same_size("mask", tuple(mask.shape), "z", tuple(z.shape))
-        check_bool("mask", _ops.kind(mask), mask.dtype)
-        m = mask[:, 0].to(z.device)
-    ao = _native.hdao_kernel(
-        kernel,
-        _ops,
-        z[:, 0],
-        rec,
-        p["reject_radius"],
-        p["accept_radius"],
-        p["intensity"],
-        normals=n,
-        normal_scale=p.get("normal_scale"),
-        accept_angle=p.get("accept_angle"),
-        mask=m,
-        temperature=t,
-        gather_loop=_fused.gather_loop,  # memory-lean backward, compiled on large images
-    )
+    a = _frontend.prepare(_ops, ("B",), True, z, reject_radius, accept_radius, intensity,
+                          quality, kernel_scale, normals, normal_scale, accept_angle, mask,
+                          temperature)
+    # memory-lean backward, compiled on large images
+    ao = _native.hdao_kernel(kernel, _ops, *a.args, gather_loop=_fused.gather_loop, **a.kwargs)
     return ao[:, None]

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
-from typing import Any
-
 import torch
 from torch import nn
 
 from .. import _module_config
-from .._params import DEFAULTS, PARAM_NAMES
+from .._params import PARAM_NAMES
 from .._reparam import from_unconstrained
 from . import _ops
 from ._blur import blur_ao, check_blur
@@ -44,28 +41,8 @@ class HDAO(_module_config.ModuleBase, nn.Module):
 
     _backend = _module_config.Backend(_ops, linearize_depth, resolve_msaa, hdao, ("B",), True)
 
-    def __init__(
-        self,
-        reject_radius: float = DEFAULTS["reject_radius"],
-        accept_radius: float = DEFAULTS["accept_radius"],
-        intensity: float = DEFAULTS["intensity"],
-        normal_scale: float = DEFAULTS["normal_scale"],
-        accept_angle: float = DEFAULTS["accept_angle"],
-        *,
-        quality: int = 4,
-        kernel_scale: tuple[float, float] | None = None,
-        depth_kind: str = "linear",
-        near: float | None = None,
-        far: float | None = None,
-        msaa_resolve: str = "min",
-        temperature: float | None = None,
-        learnable: str | Iterable[str] | None = _module_config.DEFAULT_LEARNABLE,
-        blur: bool | int | Mapping[str, Any] | None = None,
-    ) -> None:
-        super().__init__()
-        st = _module_config.setup((reject_radius, accept_radius, intensity, normal_scale,
-                                   accept_angle), quality, kernel_scale, depth_kind, near, far,
-                                  msaa_resolve, temperature, learnable)
+    def _store(self, st: _module_config.Setup, blur) -> None:
+        nn.Module.__init__(self)
         for k, v in st.options.items():
             setattr(self, k, v)
         self.blur = check_blur(blur)
@@ -77,6 +54,8 @@ class HDAO(_module_config.ModuleBase, nn.Module):
                 self.register_parameter(f"u_{n}", nn.Parameter(torch.tensor(st.u[n], dtype=dtype)))
             else:
                 self.register_buffer(f"fixed_{n}", torch.tensor(st.fixed[n], dtype=dtype))
+
+    __init__ = _module_config.constructor(_store)
 
     def values(self) -> dict[str, torch.Tensor]:
         """The five current parameter values, differentiable w.r.t. the learnable ones."""

@@ -6,9 +6,9 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .._checks import check_float, compute_dtype_name
+from .._checks import bad_values, check_float, compute_dtype_name
 from .._errors import NonFiniteError, ShapeError
-from .._params import check_param_value
+from .._params import check_param_value, check_temperature
 
 xp = torch
 
@@ -79,11 +79,23 @@ def float_input(name: str, t: object, dtype: torch.dtype | None = None) -> torch
     return t.to(dtype or compute_dtype(t))
 
 
-def no_nan(name: str, t: torch.Tensor, allow_neg_inf: bool = False) -> None:
+def no_nan(name: str, t: torch.Tensor, finite: bool = False) -> torch.Tensor:
+    """t, checked for NaN and -inf (and +inf when finite) unless compiling."""
     if eager():
-        bad = torch.isnan(t) if allow_neg_inf else torch.isnan(t) | (t == -torch.inf)
+        bad, what = bad_values(torch, t, finite)
         if bool(bad.any()):
-            raise NonFiniteError(f"{name}: expected no NaN or -inf values, found {int(bad.sum())}")
+            raise NonFiniteError(f"{name}: expected {what}, found {int(bad.sum())} bad value(s)")
+    return t
+
+
+def temperature(value, like: torch.Tensor) -> float | None:
+    """None or a float > 0 (a Python value: the soft test's scales are host constants)."""
+    del like
+    return check_temperature(value)
+
+
+def on_device(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    return x.to(like.device)
 
 
 def scalar(name: str, v, like: torch.Tensor) -> torch.Tensor:
