@@ -14,7 +14,7 @@ import os
 import tempfile
 from typing import Any
 
-from hdao_diff._atomic import atomic_path
+from hdao_diff import atomic_path
 
 from . import _mitsuba
 from ._gbuffer import GBuffer, expected_channels

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from hdao_diff._pattern import MSAA_POSITIONS
+from hdao_diff.pattern import MSAA_POSITIONS
 
 from . import _mitsuba
 from ._cache import sidecar_inputs

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from hdao_diff._atomic import atomic_path
+from hdao_diff import atomic_path
 
 __all__ = [
     "EXRError",

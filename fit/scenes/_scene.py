@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from hdao_diff._pattern import MSAA_POSITIONS
+from hdao_diff.pattern import MSAA_POSITIONS
 
 from ._mesh import MeshData
 
