@@ -353,6 +353,7 @@ def run_fits(cfg, scene_data, progress, engine: Any = None) -> list[dict[str, An
                 done[points[k]] = rows
         return [done[(name, q)][v] for name in scene_data
                 for v in range(len(done[(name, cfg["qualities"][0])])) for q in cfg["qualities"]]
+    from fit.baseline import grid_search
     from fit.objective import param_names
     from fit.report import evaluate
     from fit.solve import fit, kernel_scale_candidates
@@ -376,6 +377,10 @@ def run_fits(cfg, scene_data, progress, engine: Any = None) -> list[dict[str, An
         default = {n: DEFAULTS[n] for n in param_names(ts)}
         _, m_d = evaluate(ts, default, ks, q)
         _, m_f = evaluate(ts, res.params, ks, q)
+        # the grid at the fit's kernel scale: a level where both dip is the operator's, one
+        # where only the fit does is the optimiser's
+        g = grid_search(ts, ks, quality=q, progress=False)
+        _, m_g = evaluate(ts, g.params, ks, q)
         counted_var = [float(np.mean(g.ao_var[np.asarray(t.counted)], dtype=np.float64))
                        for t, g in zip(ts, gbs, strict=True)]
         rows.append({
@@ -390,6 +395,11 @@ def run_fits(cfg, scene_data, progress, engine: Any = None) -> list[dict[str, An
             "params": res.params,
             "mse_default": m_d["mse"],
             "mse_fitted": m_f["mse"],
+            "mse_grid": m_g["mse"],
+            "fit_over_grid": m_f["mse"] / m_g["mse"] if m_g["mse"] > 0 else None,
+            "params_grid": g.params,
+            "evaluations_grid": g.evaluations,
+            "grid_seconds": g.seconds,
             "psnr_fitted": _finite_or_none(m_f["psnr"]),
             "ssim_default": m_d["ssim"],
             "ssim_fitted": m_f["ssim"],
@@ -424,6 +434,7 @@ def summarise(rows: Sequence[Mapping[str, Any]], qualities: Sequence[int]) -> di
             "quality": q,
             "lines": len(rs),
             "mse_fitted_mean": float(np.mean([r["mse_fitted"] for r in rs])),
+            "mse_grid_mean": float(np.mean([r["mse_grid"] for r in rs])),
             "mse_default_mean": float(np.mean([r["mse_default"] for r in rs])),
             "ssim_fitted_mean": float(np.mean([r["ssim_fitted"] for r in rs])),
             "hard_ms_mean": float(np.mean([r["hard_ms"] for r in rs])),
@@ -506,19 +517,22 @@ def markdown(data: Mapping[str, Any]) -> str:
         "",
         f"Fits at {w}x{h} against {cfg['spp']}-spp Mitsuba AO ({cfg['views']} view(s) per scene, "
         f"solver {cfg['solver']}); error in hard mode over valid, unmasked pixels; MSE default is "
-        "the sample's parameters at the fitted kernel scale. GT var is the ground truth's mean "
+        "the sample's parameters at the fitted kernel scale; MSE grid is the grid baseline's at "
+        "the same kernel scale (a level where both rise is the operator's, one where only the "
+        "fit rises is the optimiser's). GT var is the ground truth's mean "
         "AO variance, the part of any MSE that is Monte-Carlo noise. ms: JAX jit forward per "
         f"{tw}x{th} frame ({timing['backend']}) with the row's effects.",
         "",
     ]
     head = ["scene", "normals", "effects", "quality", "kernel scale", "MSE default",
-            "MSE fitted", "SSIM default", "SSIM fitted", "GT var", "hard ms", "soft ms",
-            "fit s"]
+            "MSE fitted", "MSE grid", "fit/grid", "SSIM default", "SSIM fitted", "GT var",
+            "hard ms", "soft ms", "fit s", "grid s"]
     rows = [
         [r["label"], "yes" if r["normals"] else "no", r["effect"], fmt(r["quality"]),
          fmt(r["kernel_scale"][0]), fmt(r["mse_default"]), fmt(r["mse_fitted"]),
-         fmt(r["ssim_default"]), fmt(r["ssim_fitted"]), fmt(r["gt_mean_var"]),
-         fmt(r["hard_ms"]), fmt(r["soft_ms"]), fmt(r["fit_seconds"])]
+         fmt(r["mse_grid"]), fmt(r["fit_over_grid"]), fmt(r["ssim_default"]),
+         fmt(r["ssim_fitted"]), fmt(r["gt_mean_var"]),
+         fmt(r["hard_ms"]), fmt(r["soft_ms"]), fmt(r["fit_seconds"]), fmt(r["grid_seconds"])]
         for r in data["fits"]
     ]
     lines += _table(head, rows)
@@ -530,11 +544,12 @@ def markdown(data: Mapping[str, Any]) -> str:
         "level that this level reaches. Time share: its hard-mode time over the highest level's.",
         "",
     ]
-    head = ["quality", "lines", "MSE default", "MSE fitted", "SSIM fitted", "gain share",
-            "hard ms", "soft ms", "time share"]
+    head = ["quality", "lines", "MSE default", "MSE fitted", "MSE grid", "SSIM fitted",
+            "gain share", "hard ms", "soft ms", "time share"]
     rows = [
         [fmt(p["quality"]), fmt(p["lines"]), fmt(p["mse_default_mean"]),
-         fmt(p["mse_fitted_mean"]), fmt(p["ssim_fitted_mean"]), fmt(p["gain_share"]),
+         fmt(p["mse_fitted_mean"]), fmt(p["mse_grid_mean"]), fmt(p["ssim_fitted_mean"]),
+         fmt(p["gain_share"]),
          fmt(p["hard_ms_mean"]), fmt(p["soft_ms_mean"]), fmt(p["hard_time_share"])]
         for p in data["summary"]["per_quality"]
     ]
@@ -596,13 +611,15 @@ def plot(data: Mapping[str, Any], path: str) -> dict[str, dict[str, dict[str, li
         rs = sorted((r for r in data["fits"] if r["label"] == label), key=lambda r: r["quality"])
         x, y = [r["hard_ms"] for r in rs], [r["mse_fitted"] for r in rs]
         (ln,) = ax1.plot(x, y, "o-", label=label)
+        ax1.plot(x, [r["mse_grid"] for r in rs], "x:", color=ln.get_color(),
+                 label=f"{label} (grid)")
         for r in rs:
             ax1.annotate(f"q{r['quality']}", (r["hard_ms"], r["mse_fitted"]), fontsize=7,
                          xytext=(3, 3), textcoords="offset points", color=ln.get_color())
     ax1.set_xscale("log")
     ax1.set_yscale("log")
     ax1.set_xlabel(f"hard-mode forward ms per {tw}x{th} frame (JAX jit, CPU)")
-    ax1.set_ylabel("fitted hard-mode MSE vs ray-traced AO")
+    ax1.set_ylabel("hard-mode MSE vs ray-traced AO (fit: solid, grid: dotted)")
     w, h = data["config"]["resolution"]
     ax1.set_title(f"Error against time: one point per quality level (fits at {w}x{h})",
                   fontsize=10)

@@ -17,9 +17,10 @@ import numpy as np
 
 from hdao_diff import DEFAULTS, Effects, ParameterError
 
+from .baseline import grid_search
 from .objective import Target, param_names, target_from_gbuffer
-from .report import evaluate, save_report_png, table
-from .solve import FitResult, fit_many, grid_search, kernel_scale_candidates
+from .report import evaluate, save_report_png, stderr_row, table
+from .solve import FitResult, fit_many, kernel_scale_candidates
 
 DEFAULT_RESOLUTION = (128, 128)
 DEFAULT_SPP = 256
@@ -181,6 +182,7 @@ def fit_problems(
     quality: int = 4,
     kernel_scale: tuple[float, float] | None = None,
     solver: str = "lm",
+    loss: str = "linear",
     grid: bool = True,
     per_scene: bool = False,
     out: str = "out/fit",
@@ -191,7 +193,8 @@ def fit_problems(
 ) -> list[dict[str, Any]]:
     """Solve (problems of equal shapes together under jax.vmap), then write per problem
     params.json, hdao_constants.hlsl, report.png and run.json: into `out`, or `out/<scene>/`
-    with `per_scene` plus a summary table. Nothing is written for a failed fit. With an
+    with `per_scene` plus a summary table. `loss` (linear or srgb) is what the fit and the grid
+    minimise; both errors are reported. Nothing is written for a failed fit. With an
     `engine` (`fit.cluster.connect`) and `per_scene`, each vmapped group is one Ray task."""
     t_start = time.perf_counter() if t_start is None else t_start
     if os.path.exists(out) and not os.path.isdir(out):
@@ -208,7 +211,7 @@ def fit_problems(
 
     solve_many = fit_many if engine is None or not per_scene else fit_many_on(engine)
     results = solve_many([p.targets for p in problems], candidates, quality=quality,
-                       solver=solver, progress=progress)
+                       solver=solver, loss=loss, progress=progress)
     failed = [f"{p.label} ({r.solver_result})"
               for p, r in zip(problems, results, strict=True) if not r.ok]
     if failed:
@@ -247,18 +250,24 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
     ]
     g = None
     if grid:
-        g = grid_search(p.targets, ks, quality=q, progress=progress)
+        g = grid_search(p.targets, ks, quality=q, loss=r.loss, progress=progress)
         _, m_g = evaluate(p.targets, g.params, ks, q)
         rows.append({"method": "grid", "params": g.params, **m_g,
                      "evaluations": g.evaluations, "seconds": g.seconds})
+    rows.insert(2, stderr_row(r.params, r.stderr, r.undetermined))
     w, h = p.targets[0].shape[::-1]
     params: dict[str, Any] = {
         **r.params,
         "quality": q,
         "kernel_scale": list(ks),
         "resolution": [int(w), int(h)],
+        "loss": r.loss,
         "mse_default": m_d["mse"],
         "mse_fitted": m_f["mse"],
+        "mse_srgb_default": m_d["mse_srgb"],
+        "mse_srgb_fitted": m_f["mse_srgb"],
+        "stderr": dict(r.stderr),
+        "undetermined": {n: vars(u) for n, u in r.undetermined.items()},
         "evaluations": r.evaluations,
         "seconds": r.seconds,
         "solver_result": r.solver_result,
@@ -266,7 +275,8 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
         "groundtruth": list(p.sidecars),
     }
     if g is not None:
-        params.update(mse_grid=m_g["mse"], evaluations_grid=g.evaluations,
+        params.update(mse_grid=m_g["mse"], mse_srgb_grid=m_g["mse_srgb"],
+                      evaluations_grid=g.evaluations,
                       seconds_grid=g.seconds)
     hlsl = hlsl_constants(params, p.scenes)
     os.makedirs(out, exist_ok=True)
@@ -286,9 +296,10 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
     echo(table(rows))
     echo(f"kernel scale {ks[0]:g} x {ks[1]:g} at {w}x{h} (searched "
          f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {r.solver_result}")
+    vs_grid = f", {m_f['mse'] / m_g['mse']:.4f}x the grid's" if g is not None else ""
     echo(f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
-         f"{m_f['mse'] / m_d['mse']:.2f}x; wrote {out}/params.json, hdao_constants.hlsl, "
-         "report.png")
+         f"{m_f['mse'] / m_d['mse']:.2f}x{vs_grid} (loss {r.loss}); wrote {out}/params.json, "
+         "hdao_constants.hlsl, report.png")
     echo(hlsl)
     return params, rows
 

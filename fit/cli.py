@@ -251,6 +251,7 @@ def _channels(text: str) -> tuple[str, str, str]:
 
 def fit_parser() -> argparse.ArgumentParser:
     from .app import DEFAULT_RESOLUTION, DEFAULT_SPP
+    from .objective import LOSSES
     from .scenes import BUILTIN, DEFAULT_SCENE
     from .solve import SOLVERS
 
@@ -323,6 +324,10 @@ def fit_parser() -> argparse.ArgumentParser:
     f.add_argument("--solver", choices=SOLVERS, default="lm",
                    help="lm: Levenberg-Marquardt (default), gn: Gauss-Newton, dogleg, bfgs "
                    "(on the summed squares)")
+    f.add_argument("--loss", choices=LOSSES, default="linear",
+                   help="what the fit and the grid minimise: linear (MSE of AO) or srgb (MSE "
+                   "after the sRGB transfer, as XeGTAO's auto-tune compares); the report "
+                   "shows both (default %(default)s)")
     f.add_argument("--no-grid", action="store_true",
                    help="skip the grid-search baseline (the report then omits it)")
     f.add_argument("--out", default="out/fit",
@@ -361,6 +366,7 @@ def _fit(args: argparse.Namespace) -> None:
         quality=args.quality,
         kernel_scale=args.kernel_scale,
         solver=args.solver,
+        loss=args.loss,
         grid=not args.no_grid,
         out=args.out,
         progress=False if args.no_progress else None,

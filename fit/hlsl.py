@@ -7,6 +7,30 @@ from typing import Any
 
 from hdao_diff import DEFAULTS
 
+
+def float_literal(value: float) -> str:
+    """A C-family float literal that always has a decimal point: 2.0f, 1.5e-07f, never 2f
+    (which a shader compiler reads as an integer with a bad suffix)."""
+    text = f"{float(value):.9g}"
+    mantissa, e, exponent = text.partition("e")
+    if "." not in mantissa and mantissa.lstrip("-").isdigit():
+        mantissa += ".0"
+    return f"{mantissa}{e}{exponent}f"
+
+
+def shipped_value(key: str, params: Mapping[str, Any]) -> tuple[float, str]:
+    """The value written for `key` and its comment: the fitted value, or where the data does
+    not pin it (params' `undetermined`), the scored bound of its range, which fits as well."""
+    value = float(params[key])
+    und = (params.get("undetermined") or {}).get(key)
+    if not und:
+        return value, ""
+    bound, side = float(und["bound"]), und["side"]
+    note = (f"  // undetermined: any value {'>=' if side == 'above' else '<='} {bound:.3g} "
+            f"fits as well (fitted {value:.3g}); the bound is written")
+    return bound, note
+
+
 #: The sample's constant names, in the order PARAM_NAMES uses.
 HLSL_NAMES = {
     "reject_radius": "g_fHDAORejectRadius",
@@ -35,16 +59,17 @@ def hlsl_constants(params: Mapping[str, Any], scenes: Sequence[str]) -> str:
             err += f" (sample defaults: {params['mse_default']:.6g})"
         lines.append(err)
     for key, name in HLSL_NAMES.items():
-        fitted = key in params
-        value = float(params[key]) if fitted else DEFAULTS[key]
-        note = "" if fitted else "  // not fitted (no normals): the sample's default"
-        lines.append(f"static const float {name} = {value:.9g}f;{note}")
+        if key in params:
+            value, note = shipped_value(key, params)
+        else:
+            value, note = DEFAULTS[key], "  // not fitted (no normals): the sample's default"
+        lines.append(f"static const float {name} = {float_literal(value)};{note}")
     lines += [
         f"static const int g_iHDAOQuality = {int(params['quality'])};",
         f"// kernel scale ({sx:.9g}, {sy:.9g}) at {w}x{h}, proportional to the target size",
         "float2 HDAOKernelScale(float2 f2RTSize)",
         "{",
-        f"    return f2RTSize * float2({sx / w:.9g}f, {sy / h:.9g}f);",
+        f"    return f2RTSize * float2({float_literal(sx / w)}, {float_literal(sy / h)});",
         "}",
     ]
     return "\n".join(lines) + "\n"

@@ -2,6 +2,8 @@
 
 A `Target` is one view prepared for fitting. Which inputs the op gets follows the scene's
 declared effects: depth always; normals, the MSAA resolve and the mask only where declared.
+The loss compares AO linearly or after the sRGB transfer (`LOSSES`); the soft objective's
+accept test is never sharper than the depth's own noise (`accept_temperature_floor`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 
 import hdao_diff.jax as hdj
 from hdao_diff import NORMAL_PARAMS, Effects, ParameterError, from_unconstrained
+from hdao_diff._params import ACCEPT_FLOOR
 
 #: Parameter order of the fit's unconstrained vector.
 BASE_PARAMS = ("reject_radius", "accept_radius", "intensity")
@@ -23,6 +26,35 @@ BASE_PARAMS = ("reject_radius", "accept_radius", "intensity")
 #: The variance floor added to AO.var when weighting by inverse variance: without it, pixels
 #: where every ray agreed (var 0) would get infinite weight.
 VAR_FLOOR = 1e-4
+
+#: What the error compares: AO itself, or AO after the sRGB transfer (what a viewer sees).
+LOSSES = ("linear", "srgb")
+
+#: The soft accept test's temperature is kept at or above this many depth-noise standard
+#: deviations: a sharper test than the data's own noise would fit the noise.
+NOISE_SIGMAS = 3.0
+#: `depth_noise`'s quantile of |second difference| and that quantile of |N(0, 1)|.
+NOISE_QUANTILE, NOISE_QUANTILE_Z = 0.25, 0.3186
+#: The most depth noise can be, relative to the depth (float32 rounding is about 6e-8).
+NOISE_CAP = 1e-5
+
+
+def check_loss(loss: str) -> str:
+    if loss not in LOSSES:
+        raise ParameterError(f"loss: expected one of {', '.join(LOSSES)}, got {loss!r}")
+    return loss
+
+
+def srgb(x, xp: Any = jnp):
+    """The sRGB transfer function (linear -> encoded) of values in [0, 1]."""
+    lo = 12.92 * x
+    hi = 1.055 * xp.maximum(x, 0.0031308) ** (1.0 / 2.4) - 0.055
+    return xp.where(x <= 0.0031308, lo, hi)
+
+
+def encode(x, loss: str, xp: Any = jnp):
+    """AO as the loss compares it."""
+    return srgb(x, xp) if loss == "srgb" else x
 
 
 class Target(eqx.Module):
@@ -119,6 +151,40 @@ def param_names(targets: Sequence[Target]) -> tuple[str, ...]:
     return BASE_PARAMS
 
 
+def depth_noise(targets: Sequence[Target]) -> float:
+    """A robust estimate of the depth's noise standard deviation, in depth units.
+
+    1/z of a plane is affine in screen coordinates, so the second difference of 1/z is zero on
+    planes and the noise there shows alone; a low quantile keeps edges and curvature out
+    (calibrated for Gaussian noise: the second difference of white noise has 6 times its
+    variance). Scaled back to z by z^2 (d(1/z) = -dz / z^2), and capped at `NOISE_CAP` of the
+    median depth: anything rougher is the surface itself, which the accept test must resolve.
+    """
+    out, depth = [], []
+    for t in targets:
+        z = np.asarray(t.z, np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = 1.0 / z
+        for d, zc in ((w[:, :-2] - 2 * w[:, 1:-1] + w[:, 2:], z[:, 1:-1]),
+                      (w[:-2] - 2 * w[1:-1] + w[2:], z[1:-1])):
+            ok = np.isfinite(d) & np.isfinite(zc)
+            out.append(np.abs(d[ok]) * zc[ok] ** 2)
+        depth.append(z[np.isfinite(z)])
+    a = np.concatenate(out)
+    if not a.size:
+        return 0.0
+    sigma = float(np.quantile(a, NOISE_QUANTILE) / (NOISE_QUANTILE_Z * np.sqrt(6.0)))
+    return min(sigma, NOISE_CAP * float(np.median(np.concatenate(depth))))
+
+
+def accept_temperature_floor(temperature: Any, params: Mapping[str, Any], noise: Any):
+    """The temperature the op gets so that its accept test's temperature,
+    T * max(accept, ACCEPT_FLOOR * reject), is at least `NOISE_SIGMAS` noise deviations.
+    A schedule, not part of the model: no derivative flows through it."""
+    scale = jnp.maximum(params["accept_radius"], ACCEPT_FLOOR * params["reject_radius"])
+    return jax.lax.stop_gradient(jnp.maximum(temperature, NOISE_SIGMAS * noise / scale))
+
+
 def view_ao(
     t: Target,
     params: Mapping[str, Any],
@@ -160,15 +226,20 @@ def residuals(
     kernel_scale: tuple[float, float],
     quality: int,
     temperature: Any,
+    loss: str = "linear",
+    noise: Any = 0.0,
 ) -> jax.Array:
     """Stacked weighted residuals; their sum of squares is the mean over views of each view's
-    weighted MSE, so views of different sizes count equally."""
+    weighted MSE, so views of different sizes count equally. `noise`: the depth noise
+    (`depth_noise`) that floors the accept test's temperature."""
     p = unpack(u, names)
+    temp = accept_temperature_floor(temperature, p, noise)
     out = []
     for t in targets:
-        ao = view_ao(t, p, kernel_scale, quality, temperature)
+        ao = view_ao(t, p, kernel_scale, quality, temp)
         scale = 1.0 / jnp.sqrt(jnp.sum(t.counted) * len(targets))
-        out.append(((ao - t.ao) * jnp.sqrt(t.weight) * scale).reshape(-1))
+        err = encode(ao, loss) - encode(t.ao, loss)
+        out.append((err * jnp.sqrt(t.weight) * scale).reshape(-1))
     return jnp.concatenate(out)
 
 
@@ -177,11 +248,13 @@ def hard_mse(
     params: Mapping[str, Any],
     kernel_scale: tuple[float, float],
     quality: int,
+    loss: str = "linear",
 ) -> list[float]:
     """Plain (unweighted) hard-mode MSE per view over valid, unmasked pixels: what ships."""
     out = []
     for t in targets:
-        ao = np.asarray(view_ao(t, params, kernel_scale, quality, None))
-        err = (ao - np.asarray(t.ao))[np.asarray(t.counted)]
+        ao = np.asarray(view_ao(t, params, kernel_scale, quality, None), np.float64)
+        gt = np.asarray(t.ao, np.float64)
+        err = (encode(ao, loss, np) - encode(gt, loss, np))[np.asarray(t.counted)]
         out.append(float(np.mean(err.astype(np.float64) ** 2)))
     return out

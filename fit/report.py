@@ -11,22 +11,25 @@ import numpy as np
 
 from hdao_diff import PARAM_NAMES
 
-from .objective import Target, view_ao
+from .objective import Target, srgb, view_ao
 
 
 def metrics(t: Target, ao: np.ndarray) -> dict[str, float]:
-    """Hard-mode MSE, PSNR and SSIM (kornia, 11x11 Gaussian window) over counted pixels."""
+    """Hard-mode MSE (of AO and of its sRGB transfer), PSNR and SSIM (kornia, 11x11 Gaussian
+    window) over counted pixels."""
     import kornia
     import torch
 
     counted, gt = np.asarray(t.counted), np.asarray(t.ao, np.float32)
     err = (ao - gt)[counted].astype(np.float64)
     mse = float(np.mean(err**2))
+    err_srgb = (srgb(np.asarray(ao, np.float64), np) - srgb(gt.astype(np.float64), np))[counted]
     a = torch.from_numpy(np.array(ao, np.float32))[None, None]  # a writable copy
     b = torch.from_numpy(np.array(gt, np.float32))[None, None]
     ssim_map = kornia.metrics.ssim(a, b, window_size=11, max_val=1.0)[0, 0].numpy()
     return {
         "mse": mse,
+        "mse_srgb": float(np.mean(err_srgb**2)),
         "psnr": 10.0 * math.log10(1.0 / mse) if mse > 0 else math.inf,
         "ssim": float(ssim_map[counted].mean()),
     }
@@ -42,14 +45,25 @@ def evaluate(
     return images, mean
 
 
+def _cell(v: Any) -> str:
+    return f"{v:.5g}" if isinstance(v, (int, float)) else str(v)
+
+
+def _num(r: Mapping[str, Any], key: str, fmt: str) -> str:
+    return format(r[key], fmt) if key in r else "-"
+
+
 def table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """A fixed-width comparison table: one row per method."""
+    """A fixed-width comparison table: one row per method (a row's params may hold text, such
+    as a standard error's row saying a parameter is undetermined)."""
     names = [n for n in PARAM_NAMES if any(n in r["params"] for r in rows)]
-    head = ["method", *names, "hard MSE", "PSNR", "SSIM", "steps", "evals", "seconds"]
+    head = ["method", *names, "hard MSE", "sRGB MSE", "PSNR", "SSIM", "steps", "evals",
+            "seconds"]
     lines = []
     for r in rows:
-        vals = [r["method"], *[f"{r['params'][n]:.5g}" if n in r["params"] else "-" for n in names]]
-        vals += [f"{r['mse']:.6f}", f"{r['psnr']:.2f}", f"{r['ssim']:.4f}"]
+        vals = [r["method"], *[_cell(r["params"][n]) if n in r["params"] else "-" for n in names]]
+        vals += [_num(r, "mse", ".6f"), _num(r, "mse_srgb", ".6f"), _num(r, "psnr", ".2f"),
+                 _num(r, "ssim", ".4f")]
         vals += [str(r.get("steps", "-")), str(r.get("evaluations", "-"))]
         vals += [f"{r['seconds']:.1f}" if "seconds" in r else "-"]
         lines.append(vals)
@@ -150,3 +164,19 @@ def save_preview(gbuffer, path: str | os.PathLike[str], title: str = "") -> None
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     atomic_savefig(fig, path)
+
+
+def stderr_row(params: Mapping[str, float], stderr: Mapping[str, float | None],
+               undetermined: Mapping[str, Any]) -> dict[str, Any]:
+    """The table row under the fitted one: each parameter's standard error, or the side and
+    bound beyond which the data does not pin it."""
+    cells: dict[str, Any] = {}
+    for n in params:
+        if n in undetermined:
+            u = undetermined[n]
+            cells[n] = f"any {'>=' if u.side == 'above' else '<='} {u.bound:.3g}"
+        elif stderr.get(n) is not None:
+            cells[n] = f"+-{stderr[n]:.2g}"
+        else:
+            cells[n] = "n/a"
+    return {"method": "  stderr", "params": cells}

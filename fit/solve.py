@@ -1,7 +1,10 @@
-"""Solvers: optimistix with temperature continuation, the kernel-scale search, a grid baseline."""
+"""The gradient fit: a hard-mode scan picks the kernel scale and the starts, optimistix solves
+every start together under `jax.vmap` through a temperature continuation, a hard-mode 1-D
+search polishes the result, and Gauss-Newton gives each parameter's standard error."""
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -9,7 +12,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
@@ -17,32 +19,39 @@ from tqdm import tqdm  # plain: tqdm.auto warns in kernels without ipywidgets
 
 from hdao_diff import DEFAULTS, ParameterError, to_unconstrained
 
+from . import polish as _polish
+from .baseline import coarse_scan, hard_scorer
 from .objective import (
     Target,
+    check_loss,
+    depth_noise,
     hard_mse,
     param_names,
     residuals,
     stack_targets,
     stackable,
     unpack,
-    view_ao,
 )
+from .sensitivity import standard_errors
 
 SOLVERS = ("lm", "gn", "dogleg", "bfgs")
 #: Temperatures of the continuation, relative to each radius (see hdao_diff soft mode).
-TEMPERATURES = (1.0, 0.5, 0.25, 0.1, 0.05)
+TEMPERATURES = (0.3, 0.05)
 #: Extent in texels of the outermost ring at kernel scale 1, per quality (ring offsets 1,3,5,7).
 RING_EXTENT = {1: 1.5, 2: 3.5, 3: 5.5, 4: 7.5}
-#: Multipliers of the projected-radius scale that the outer search tries (each is a compile).
+#: Multipliers of the projected-radius scale that the scan tries.
 SCALE_FACTORS = (0.6, 1.0, 1.6)
-#: Fixed log10 ranges of the grid baseline; accept_angle is searched as log10(1 - angle).
-GRID_RANGES = {
-    "reject_radius": (-3.0, 1.0),
-    "accept_radius": (-5.0, -0.5),
-    "intensity": (-1.0, 1.5),
-    "normal_scale": (-3.0, 0.5),
-    "accept_angle": (-3.0, -0.3),
-}
+#: Starts solved together: the best points of the coarse scan, one per reject radius.
+STARTS = 3
+#: Solver steps per continuation stage.
+MAX_STEPS = 4
+#: Further polish passes on problems with the normal path's parameters.
+EXTRA_PASSES = 4
+#: Accept radii, in depth-noise deviations, that the polish always scores.
+NOISE_ANCHORS = (0.1, 10.0)
+#: The optimistix results a stage reports by name (any other as "failed").
+_RESULT_NAMES = ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence",
+                 "singular", "breakdown", "stagnation", "max_steps_reached")
 
 
 def make_solver(name: str, rtol: float = 1e-3, atol: float = 1e-6):
@@ -84,12 +93,13 @@ class Stage:
 
 @dataclass
 class FitResult:
-    """One solve at one kernel scale (or the best of the search)."""
+    """One problem's fit: parameters, errors in the fit's loss, counts and the record."""
 
     params: dict[str, float]
     kernel_scale: tuple[float, float]
     quality: int
     solver: str
+    loss: str
     mse_default: float
     mse_fitted: float
     mse_views: list[float]
@@ -98,80 +108,143 @@ class FitResult:
     seconds: float
     solver_result: str
     ok: bool
+    stderr: dict[str, float | None] = field(default_factory=dict)
+    undetermined: dict[str, _polish.Undetermined] = field(default_factory=dict)
     stages: list[Stage] = field(default_factory=list)
     searched: list[dict[str, Any]] = field(default_factory=list)
+
+
+@dataclass
+class _Start:
+    """One start's path through the continuation."""
+
+    y: np.ndarray  # current unconstrained point
+    stages: list[Stage] = field(default_factory=list)
+    points: list[dict[str, float]] = field(default_factory=list)  # after each finite stage
+    steps: int = 0
+    last: str = "successful"
+
+
+@dataclass
+class _Problem:
+    """One problem's state: its scan per kernel scale, chosen scale, starts and counts."""
+
+    targets: list[Target]
+    noise: float
+    default_error: float = math.nan
+    scales: list[tuple[float, float]] = field(default_factory=list)
+    scans: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    choice: int = 0
+    starts: list[_Start] = field(default_factory=list)
+    evaluations: int = 0
 
 
 def start_params(names: Sequence[str], start: Mapping[str, float] | None = None) -> dict:
     return {n: float((start or {}).get(n, DEFAULTS[n])) for n in names}
 
 
-class _Solve:
-    """One compiled solve per kernel scale. The targets and the temperature are traced
-    arguments, so every stage of the continuation (and every problem of the same shapes)
-    reuses one compilation; `batched` vmaps it over a leading problem axis."""
+def _result_names(result) -> np.ndarray:
+    """Per element of a (batched) optimistix result: its name, through the public API."""
+    out = None
+    for name in _RESULT_NAMES:
+        if not hasattr(optx.RESULTS, name):
+            continue
+        hit = np.asarray(result == getattr(optx.RESULTS, name))
+        out = np.full(hit.shape, "failed", dtype=object) if out is None else out
+        out[hit] = name
+    return out
 
-    def __init__(self, names, kernel_scale, quality, solver, max_steps, batched=False):
-        self.names, self.kernel_scale = names, tuple(kernel_scale)
-        self.quality = quality
+
+class _Solve:
+    """One compiled solve per kernel scale, vmapped over problems (their targets stacked) and
+    over starts (sharing their problem's targets). Targets, temperature and depth noise are
+    traced arguments, so every stage and every problem of the same shapes reuse one compile."""
+
+    def __init__(self, names, kernel_scale, quality, solver, max_steps, loss):
+        self.kernel_scale = tuple(kernel_scale)
         slv = make_solver(solver)
         bfgs = solver == "bfgs"
         ks = self.kernel_scale
 
         def fn(y, args):
-            targets, temperature = args
-            r = residuals(y, targets, names, ks, quality, temperature)
+            targets, temperature, noise = args
+            r = residuals(y, targets, names, ks, quality, temperature, loss, noise)
             return jnp.sum(r * r) if bfgs else r
 
-        def one(targets, y, temperature):
+        def one(targets, y, temperature, noise):
             go = optx.minimise if bfgs else optx.least_squares
-            args = (targets, temperature)
+            args = (targets, temperature, noise)
             sol = go(fn, slv, y, args=args, max_steps=max_steps, throw=False)
             r = fn(sol.value, args)
-            return sol.value, sol.result._value, sol.stats["num_steps"], (
-                r if bfgs else jnp.sum(r * r)
-            )
+            return sol.value, sol.result, sol.stats["num_steps"], r if bfgs else jnp.sum(r * r)
 
-        self.run = eqx.filter_jit(eqx.filter_vmap(one, in_axes=(0, 0, None)) if batched else one)
-
-    def hard(self, targets: Sequence[Target], y) -> float:
-        p = {n: float(v) for n, v in unpack(y, self.names).items()}
-        return float(np.mean(hard_mse(targets, p, self.kernel_scale, self.quality)))
+        starts = eqx.filter_vmap(one, in_axes=(None, 0, None, None))
+        self.run = eqx.filter_jit(eqx.filter_vmap(starts, in_axes=(0, 0, None, 0)))
 
 
-def _result_from_value(value: int) -> str:
-    for name in optx.RESULTS._name_to_item:
-        if int(getattr(optx.RESULTS, name)._value) == int(value):
-            return name
-    return "unknown"
+@functools.lru_cache(maxsize=16)
+def _solve(names, kernel_scale, quality, solver, max_steps, loss) -> _Solve:
+    """One `_Solve` per configuration, so repeated fits in a process reuse its compiles."""
+    return _Solve(names, kernel_scale, quality, solver, max_steps, loss)
 
 
-def _continue(problems, y, temperatures, sv: _Solve, progress, log):
-    """Run stages on every problem at once (vmapped when several); appends to log[i]."""
-    batched = len(problems) > 1
-    data = stack_targets(problems) if batched else list(problems[0])
-    y = np.array(y, np.float32).reshape(len(problems), -1)  # each problem's current point
+def _pick_starts(rows: np.ndarray, errs: np.ndarray, names, n: int) -> list[np.ndarray]:
+    """The `n` best scan rows, at most one per reject radius (distinct basins), unconstrained."""
+    order = np.argsort(np.where(np.isfinite(errs), errs, np.inf), kind="stable")
+    ri = names.index("reject_radius")
+    picked, seen = [], set()
+    for j in order:
+        key = round(float(rows[j, ri]), 9)
+        if key in seen:
+            continue
+        seen.add(key)
+        u = to_unconstrained(dict(zip(names, map(float, rows[j]), strict=True)))
+        picked.append(np.asarray([u[m] for m in names], np.float32))
+        if len(picked) == n:
+            break
+    while len(picked) < n:  # fewer distinct rows than starts: repeat the best
+        picked.append(picked[0].copy())
+    return picked
+
+
+def _params_of(y: np.ndarray, names) -> dict[str, float]:
+    return {n: float(v) for n, v in unpack(jnp.asarray(y), names).items()}
+
+
+def _continue(group: list[_Problem], sv: _Solve, names, temperatures, quality, loss, progress):
+    """Every stage on every start of every problem in `group` at once."""
+    data = stack_targets([p.targets for p in group])
+    noise = jnp.asarray([p.noise for p in group], jnp.float32)
+    y = np.stack([np.stack([s.y for s in p.starts]) for p in group])  # (P, S, k)
     bar = tqdm(temperatures, desc=f"fit scale {sv.kernel_scale[0]:g}",
                disable=progress is False, leave=False)
     for temp in bar:
-        y_new, res, n, loss = sv.run(data, jnp.asarray(y if batched else y[0]),
-                                     jnp.float32(temp))
-        y_new, res, n, loss = (np.atleast_1d(np.asarray(a)) for a in (y_new, res, n, loss))
-        y_new = y_new.reshape(len(problems), -1)
-        for i, targets in enumerate(problems):
-            if log[i]["last"] == "non_finite":
-                continue
-            name = _result_from_value(res[i])
-            log[i]["steps"] += int(n[i])
-            if not (np.all(np.isfinite(y_new[i])) and np.isfinite(loss[i])):
-                log[i]["stages"].append(Stage(temp, int(n[i]), math.nan, math.nan, "non_finite"))
-                log[i]["last"] = "non_finite"
-                continue
-            mse = sv.hard(targets, y_new[i])
-            log[i]["stages"].append(Stage(temp, int(n[i]), float(loss[i]), mse, name))
-            log[i]["ys"].append(y_new[i])
-            log[i]["last"] = name
-            y[i] = y_new[i]  # warm start of the next stage
+        y_new, res, n, lossv = sv.run(data, jnp.asarray(y), jnp.float32(temp), noise)
+        y_new, n, lossv = np.asarray(y_new), np.asarray(n), np.asarray(lossv)
+        names_res = _result_names(res).reshape(n.shape)
+        for i, p in enumerate(group):
+            score = hard_scorer(p.targets, names, sv.kernel_scale, quality, loss, profile=True)
+            live = [j for j, s in enumerate(p.starts) if s.last != "non_finite"]
+            ok = [j for j in live if np.all(np.isfinite(y_new[i, j])) and np.isfinite(lossv[i, j])]
+            rows = [_params_of(y_new[i, j], names) for j in ok]
+            errs, scored = score(np.asarray([[r[m] for m in names] for r in rows])) if rows \
+                else ([], [])
+            p.evaluations += len(rows)
+            by = {j: (e, dict(zip(names, map(float, row), strict=True)))
+                  for j, e, row in zip(ok, errs, scored, strict=True)}
+            for j in live:
+                s = p.starts[j]
+                s.steps += int(n[i, j])
+                if j not in by:
+                    s.stages.append(Stage(float(temp), int(n[i, j]), math.nan, math.nan,
+                                          "non_finite"))
+                    s.last = "non_finite"
+                    continue
+                s.stages.append(Stage(float(temp), int(n[i, j]), float(lossv[i, j]),
+                                      float(by[j][0]), str(names_res[i, j])))
+                s.points.append(by[j][1])
+                s.last = str(names_res[i, j])
+                y[i, j] = y_new[i, j]  # warm start of the next stage
         bar.set_postfix(T=temp)
     bar.close()
 
@@ -183,226 +256,167 @@ def fit_many(
     quality: int = 4,
     solver: str = "lm",
     temperatures: Sequence[float] = TEMPERATURES,
-    screen: int = 2,
-    max_steps: int = 10,
+    starts: int = STARTS,
+    max_steps: int = MAX_STEPS,
     start: Mapping[str, float] | None = None,
     coarse: bool = True,
+    polish: int = 2,
+    loss: str = "linear",
     progress: bool | None = None,
 ) -> list[FitResult]:
     """Fit one parameter set per problem (a problem = the views that share a set).
 
-    Each solve starts from `start` (default: the sample's constants) or, with `coarse`, from
-    the best point of a 21-evaluation hard-mode scan over reject radius and intensity
-    (`coarse_start`) when that beats it.
+    1. A hard-mode scan (`fit.baseline.coarse_scan`) around `start` (default: the sample's
+       constants) at every kernel-scale candidate; each problem takes the scale whose scan
+       scores best. Without `coarse`, the one start is `start` and the first scale is taken.
+    2. The `starts` best scan points (one per reject radius) run the temperature continuation
+       together under `jax.vmap`, as do problems whose views agree in shapes and effects.
+    3. The best point seen in hard mode (scan points and every stage of every start) is
+       polished by 1-D hard-mode searches (`fit.polish`), its radii probed for the side on which
+       the data stops pinning them, and the Gauss-Newton standard errors taken there.
 
-    Temperature continuation with an outer kernel-scale search: every candidate scale runs the
-    first `screen` stages; each problem's best scale then runs the remaining stages, each
-    warm-started from the last. Problems whose views agree in shapes and effects are solved
-    together under `jax.vmap`, otherwise one after another. The reported error is always hard
-    mode (the exact shader), and the parameters returned are those of the stage with the lowest
-    hard MSE (the start included), so a solver that wanders off (Gauss-Newton from a poor start
-    can report success while diverging) never ships something worse than its input.
+    Every error is hard mode (the exact shader) in `loss` ("linear" or "srgb"). Evaluations
+    count a forward as 1 and a linearisation over k parameters as k + 1: every solver step of
+    every start (rejected steps included), every hard-mode score, and the final Jacobian.
     """
     if not kernel_scales:
         raise ParameterError("kernel_scales: expected at least one (sx, sy) candidate")
+    if starts < 1:
+        raise ParameterError(f"starts: expected >= 1, got {starts}")
+    loss = check_loss(loss)
     problems = [list(p) for p in problems]
     if len(problems) > 1 and not stackable(problems):
         out: list[FitResult] = []
         for p in problems:
             out += fit_many([p], kernel_scales, quality=quality, solver=solver,
-                            temperatures=temperatures, screen=screen, max_steps=max_steps,
-                            start=start, coarse=coarse, progress=progress)
+                            temperatures=temperatures, starts=starts, max_steps=max_steps,
+                            start=start, coarse=coarse, polish=polish, loss=loss,
+                            progress=progress)
         return out
-    names = param_names(problems[0])
-    k, n_prob = len(names), len(problems)
-    u0 = to_unconstrained(start_params(names, start))
-    y0 = np.asarray([[u0[n] for n in names]] * n_prob, np.float32)
+    names = list(param_names(problems[0]))
+    base = start_params(names, start)
     t0 = time.perf_counter()
-    screen = max(1, min(screen, len(temperatures)))
-    batched = n_prob > 1
-    runs = []  # per scale: solver and per-problem logs
-    for ks in kernel_scales:
-        sv = _Solve(names, ks, quality, solver, max_steps, batched)
-        log = [dict(mse0=sv.hard(p, y0[i]), stages=[], steps=0, last="successful", ys=[],
-                    extra_evals=0, starts=[]) for i, p in enumerate(problems)]
-        y_start = y0.copy()
-        if coarse:
-            base = start_params(names, start)
-            for i, p in enumerate(problems):
-                cp, cmse, n_eval = coarse_start(p, names, ks, quality, base)
-                log[i]["extra_evals"] += n_eval
-                if cmse < log[i]["mse0"]:
-                    u = to_unconstrained(cp)
-                    y_start[i] = [u[n] for n in names]
-                    log[i]["starts"].append((cmse, y_start[i].copy()))
-        _continue(problems, y_start, temperatures[:screen], sv, progress, log)
-        runs.append((sv, log))
-
-    def screened(lg):
-        return lg["stages"][-1].hard_mse if lg["ys"] and lg["last"] != "non_finite" else math.inf
-
-    choice = [min(range(len(runs)), key=lambda j: screened(runs[j][1][i])) for i in range(n_prob)]
-    for _, log in runs:  # before the chosen scale's log grows with the remaining stages
-        for lg in log:
-            lg["screened"] = screened(lg)
-    for j, (sv, log) in enumerate(runs):
-        idx = [i for i in range(n_prob) if choice[i] == j and screened(log[i]) < math.inf]
-        if idx and len(temperatures) > screen:
-            sub_log = [log[i] for i in idx]
-            y = np.stack([log[i]["ys"][-1] for i in idx])
-            sv_sub = sv if (len(idx) > 1) == batched else _Solve(
-                names, sv.kernel_scale, quality, solver, max_steps, len(idx) > 1)
-            _continue([problems[i] for i in idx], y, temperatures[screen:], sv_sub, progress,
-                      sub_log)
-    seconds = time.perf_counter() - t0
-    results = []
-    for i, targets in enumerate(problems):
-        sv, log = runs[choice[i]]
-        lg = log[i]
-        cands = [(lg["mse0"], y0[i]), *lg["starts"]] + [
-            (st.hard_mse, y) for st, y in zip(
-                [st for st in lg["stages"] if st.result != "non_finite"], lg["ys"], strict=True)
-        ]
-        _, y_best = min(cands, key=lambda c: c[0])
-        params = {n: float(v) for n, v in unpack(jnp.asarray(y_best), names).items()}
-        mse_views = hard_mse(targets, params, sv.kernel_scale, quality)
-        steps = sum(r[1][i]["steps"] for r in runs)
-        extra = sum(r[1][i]["extra_evals"] for r in runs)
-        n_stages = sum(len(r[1][i]["stages"]) for r in runs)
-        ok = lg["last"] in ("successful", "nonlinear_max_steps_reached") and all(
-            math.isfinite(v) for v in params.values())
-        results.append(FitResult(
-            params=params,
-            kernel_scale=sv.kernel_scale,
-            quality=quality,
-            solver=solver,
-            mse_default=lg["mse0"],
-            mse_fitted=float(np.mean(mse_views)),
-            mse_views=mse_views,
-            steps=steps,
-            # a forward counts 1 and a Jacobian over k parameters k + 1: one linearisation
-            # per step, plus one hard evaluation per stage, per candidate's start and per
-            # point of the coarse scans
-            evaluations=steps * (k + 1) + n_stages + len(runs) + extra,
-            seconds=seconds / n_prob,
-            # running out of steps inside a stage is expected (the next stage continues)
-            solver_result=lg["last"],
-            ok=ok,
-            stages=lg["stages"],
-            searched=[
-                {"kernel_scale": list(r[0].kernel_scale), "mse_default": r[1][i]["mse0"],
-                 "mse_screened": r[1][i]["screened"] if r[1][i]["screened"] < math.inf
-                 else None,
-                 "steps": r[1][i]["steps"]}
-                for r in runs
-            ],
-        ))
+    state = [_Problem(p, depth_noise(p)) for p in problems]
+    scales = [tuple(float(v) for v in ks) for ks in kernel_scales]
+    base_row = np.asarray([[base[n] for n in names]], np.float64)
+    for st in state:
+        for ks in scales if coarse else []:
+            rows, errs = coarse_scan(st.targets, names, ks, quality, base, loss, st.noise)
+            st.scales.append(ks)
+            st.scans.append((rows, errs))
+            st.evaluations += len(rows)
+        if st.scans:
+            st.choice = int(np.argmin([np.nanmin(e) if np.isfinite(e).any() else np.inf
+                                       for _, e in st.scans]))
+        else:
+            st.scales = scales[:1]
+        st.default_error = float(hard_scorer(st.targets, names, st.scales[st.choice], quality,
+                                             loss)(base_row)[0])
+        st.evaluations += 1
+        if not st.scans:
+            st.scans = [(base_row, np.asarray([st.default_error]))]
+        rows, errs = st.scans[st.choice]
+        n_starts = starts if coarse else 1
+        st.starts = [_Start(y) for y in _pick_starts(rows, errs, names, n_starts)]
+    for j, ks in enumerate(scales):
+        group = [st for st in state if st.choice == j]
+        if group:
+            sv = _solve(tuple(names), ks, quality, solver, max_steps, loss)
+            _continue(group, sv, names, temperatures, quality, loss, progress)
+    results = [_finish(st, names, st.scales[st.choice], quality, solver, loss, temperatures[-1],
+                       polish) for st in state]
+    seconds = (time.perf_counter() - t0) / len(state)
+    for r in results:
+        r.seconds = seconds
     return results
+
+
+def _finish(st: _Problem, names, ks, quality, solver, loss, last_temp, polish) -> FitResult:
+    """Best hard-mode point, polish, undetermined sides, standard errors, the record. Hard
+    errors are taken at each point's best intensity (the profiled score), so the winner's
+    intensity is the one that scored."""
+    k = len(names)
+    score = hard_scorer(st.targets, names, ks, quality, loss, profile=True)
+    plain = hard_scorer(st.targets, names, ks, quality, loss)
+    rows, errs = st.scans[st.choice]
+    # candidates: every scan point and every stage of every start, by hard error
+    cands = [(float(e), dict(zip(names, map(float, r), strict=True)), None)
+             for r, e in zip(rows, errs, strict=True) if np.isfinite(e)]
+    for si, s in enumerate(st.starts):
+        for stg, y in zip([g for g in s.stages if g.result != "non_finite"], s.points,
+                          strict=True):
+            cands.append((stg.hard_mse, y, si))
+    cands.sort(key=lambda c: c[0])
+    und: dict[str, _polish.Undetermined] = {}
+    err, params, win = cands[0]
+    if polish:
+        # the best few distinct basins (by reject radius) each get a polish; the best wins
+        picked, seen = [], []
+        for c in cands:
+            r = c[1]["reject_radius"]
+            if all(abs(math.log10(r / q)) > 0.15 for q in seen):
+                picked.append(c)
+                seen.append(r)
+            if len(picked) == polish:
+                break
+        best = None
+        # accepts on both sides of the depth's rounding noise: below it, the hard accept test
+        # passes pairs that differ by noise alone, which a soft basin never shows
+        anchors = {"accept_radius": [f * st.noise for f in NOISE_ANCHORS if st.noise > 0]}
+        for e0, p0, si in picked:
+            p1, e1, n = _polish.polish(score, names, p0, e0, anchors=anchors)
+            st.evaluations += n
+            if best is None or e1 < best[0]:
+                best = (e1, p1, si)
+        err, params, win = best
+        # the normal path's two extra parameters couple with the radii, which one pass of 1-D
+        # searches leaves: repeat while it still gains (its budget is a 5-D grid's)
+        for _ in range(EXTRA_PASSES if k > 3 else 0):
+            p1, e1, n = _polish.polish(score, names, params, err)
+            st.evaluations += n
+            if not e1 < err * (1.0 - _polish.FLAT):
+                break
+            params, err = p1, e1
+        # probed at the fitted intensity: a flat side is then one the shipped constants share
+        und, n = _polish.undetermined(lambda P: (plain(P), P), names, params, err)
+        st.evaluations += n
+    stderr, n = standard_errors(st.targets, names, params, ks, quality, last_temp, err,
+                                loss=loss,
+                                noise=st.noise, exclude=tuple(und))
+    st.evaluations += n
+    steps = sum(s.steps for s in st.starts)
+    winner = st.starts[win if win is not None else 0]
+    ok = winner.last != "non_finite" and all(math.isfinite(v) for v in params.values())
+    return FitResult(
+        params=params,
+        kernel_scale=ks,
+        quality=quality,
+        solver=solver,
+        loss=loss,
+        mse_default=st.default_error,
+        mse_fitted=float(np.mean(hard_mse(st.targets, params, ks, quality, loss))),
+        mse_views=hard_mse(st.targets, params, ks, quality, loss),
+        steps=steps,
+        evaluations=steps * (k + 1) + st.evaluations,
+        seconds=0.0,
+        # running out of steps inside a stage is expected (the next stage continues)
+        solver_result=winner.last,
+        ok=ok,
+        stderr=stderr,
+        undetermined=und,
+        stages=winner.stages,
+        searched=[
+            {"kernel_scale": list(sc),
+             "mse_scan_best": float(np.nanmin(e)) if np.isfinite(e).any() else None}
+            for sc, (_, e) in zip(st.scales, st.scans, strict=True)
+        ] + [
+            {"start": i, "steps": s.steps, "result": s.last,
+             "mse_final": s.stages[-1].hard_mse if s.stages else None}
+            for i, s in enumerate(st.starts)
+        ],
+    )
 
 
 def fit(targets: Sequence[Target], kernel_scales: Sequence[tuple[float, float]], **kwargs):
     """One shared parameter set over `targets` (all views of all scenes); see `fit_many`."""
     return fit_many([targets], kernel_scales, **kwargs)[0]
-
-
-# ------------------------------------------------------------------------ grid baseline
-@dataclass
-class GridResult:
-    params: dict[str, float]
-    mse: float
-    evaluations: int
-    seconds: float
-
-
-def _to_param(name: str, x: np.ndarray) -> np.ndarray:
-    return 1.0 - 10.0**x if name == "accept_angle" else 10.0**x
-
-
-def hard_scorer(targets, names, kernel_scale, quality):
-    """(N, k) parameter rows -> N hard-mode MSEs (mean over views), vmapped in fixed chunks so
-    that one compile serves any N."""
-
-    def score(p):
-        errs = []
-        for t in targets:
-            ao = view_ao(t, p, kernel_scale, quality, None)
-            e = jnp.where(t.counted, ao - t.ao, 0.0)
-            errs.append(jnp.sum(e * e) / jnp.sum(t.counted))
-        return jnp.mean(jnp.stack(errs))
-
-    batched = jax.jit(jax.vmap(lambda P: score({n: P[i] for i, n in enumerate(names)})))
-
-    def run(P: np.ndarray, chunk: int = 50) -> np.ndarray:
-        pad = (-len(P)) % chunk
-        Pp = np.concatenate([P, np.repeat(P[-1:], pad, 0)]).astype(np.float32)
-        out = [np.asarray(batched(Pp[i : i + chunk])) for i in range(0, len(Pp), chunk)]
-        return np.concatenate(out)[: len(P)]
-
-    return run
-
-
-#: The coarse hard-mode scan that picks each solve's start: a few log-spaced values of reject
-#: radius and intensity. The soft objective is flat in the reject radius far from the data's
-#: depth steps, so LM from a poor reject can settle in a worse basin. (Accept is left at the
-#: start's value: starting from a tiny accept puts LM where the soft test is flat in log
-#: accept, since its temperature shrinks with it; measured worse on the default scene.)
-START_REJECT = np.logspace(-2.0, 1.0, 7)
-START_ACCEPT = (None,)
-START_INTENSITY = (0.7, 1.4, 2.8)
-
-
-def coarse_start(targets, names, kernel_scale, quality, base: Mapping[str, float]):
-    """The best of a 7 x 3 hard-mode scan over (reject, intensity); accept and the normal
-    parameters at `base`. Returns (params, hard MSE, evaluations)."""
-    rows = []
-    for r in START_REJECT:
-        for a in START_ACCEPT:
-            for i in START_INTENSITY:
-                p = {**base, "reject_radius": float(r), "intensity": float(i)}
-                a = p["accept_radius"] if a is None else a
-                p["accept_radius"] = min(a, 0.5 * p["reject_radius"])
-                rows.append([p[n] for n in names])
-    P = np.asarray(rows)
-    mses = hard_scorer(targets, names, kernel_scale, quality)(P, chunk=len(P))
-    j = int(np.nanargmin(mses))
-    return dict(zip(names, map(float, P[j]), strict=True)), float(mses[j]), len(P)
-
-
-def grid_search(
-    targets: Sequence[Target],
-    kernel_scale: tuple[float, float],
-    *,
-    quality: int = 4,
-    points: int = 10,
-    normal_points: int = 5,
-    passes: int = 5,
-    chunk: int = 50,
-    progress: bool | None = None,
-) -> GridResult:
-    """The derivative-free tuning engines use: a full grid on fixed log ranges, then `passes`
-    narrowing passes around the best point, halving each range; scored in hard mode.
-
-    Normal scale and accept angle get `normal_points` values each (10^5 hard evaluations per
-    pass would take minutes here); every other parameter gets `points`.
-    """
-    names = param_names(targets)
-    counts = [normal_points if n in ("normal_scale", "accept_angle") else points for n in names]
-    batched = hard_scorer(targets, names, kernel_scale, quality)
-    lo = np.array([GRID_RANGES[n][0] for n in names])
-    hi = np.array([GRID_RANGES[n][1] for n in names])
-    t0 = time.perf_counter()
-    evals = 0
-    best_x, best_mse = None, math.inf
-    for _ in tqdm(range(passes + 1), desc="grid", disable=progress is False, leave=False):
-        axes = [np.linspace(lo[i], hi[i], counts[i]) for i in range(len(names))]
-        X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(names))
-        P = np.stack([_to_param(n, X[:, i]) for i, n in enumerate(names)], -1)
-        mses = batched(P, chunk)
-        evals += len(P)
-        j = int(np.nanargmin(mses))
-        if mses[j] < best_mse:
-            best_mse, best_x = float(mses[j]), X[j]
-        half = (hi - lo) / 4.0  # halve the range around the best point
-        lo, hi = best_x - half, best_x + half
-    params = {n: float(_to_param(n, best_x[i])) for i, n in enumerate(names)}
-    return GridResult(params, best_mse, evals, time.perf_counter() - t0)

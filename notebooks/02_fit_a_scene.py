@@ -15,10 +15,12 @@
 # # Fit HDAO to a scene's ray-traced AO
 #
 # HDAO's three constants (reject radius, accept radius, intensity) are tuned by hand in engines.
-# Here they are fitted: Mitsuba 3 traces the scene's true ambient occlusion, and optimistix's
-# Levenberg-Marquardt minimises the squared difference between *soft* HDAO and that ground
-# truth, lowering the soft test's temperature stage by stage until it is nearly the exact
-# shader. Every reported error is measured in hard mode, i.e. on what the shader would ship.
+# Here they are fitted: Mitsuba 3 traces the scene's true ambient occlusion; a coarse hard-mode
+# scan picks the kernel scale and a few starting points; optimistix's Levenberg-Marquardt
+# minimises the squared difference between *soft* HDAO and that ground truth from every start at
+# once (`jax.vmap`), lowering the soft test's temperature stage by stage until it is nearly the
+# exact shader; a 1-D hard-mode search then polishes the radii. Every reported error is measured
+# in hard mode, i.e. on what the shader would ship.
 #
 # `fit.app.fit_problems` is what the `hdao-fit` command runs; it writes `params.json`,
 # `hdao_constants.hlsl`, `report.png` and `run.json`. (Its report switches matplotlib to the Agg
@@ -32,6 +34,7 @@ SPP = 128  # ray-traced AO samples per pixel of the ground truth
 QUALITY = 4
 SEARCH_KERNEL_SCALE = True  # False: one kernel scale, from the projected AO radius
 GRID = True  # also run the derivative-free grid baseline that engines use
+LOSS = "linear"  # or "srgb": the error after the sRGB transfer of AO
 CACHE = "out/cache/notebooks"  # relative to the repo root
 OUT = "out/notebooks/02_fit_a_scene"
 
@@ -83,8 +86,8 @@ for name, t, r in zip(problem.view_names, problem.targets, problem.radii_px, str
 # ## Kernel scale
 #
 # The kernel scale is not differentiable (it rounds gather offsets to whole texels), so the fit
-# searches it outside the solver: each candidate runs the first continuation stages, and the best
-# one continues. The candidates make the outermost ring span the projected AO radius.
+# searches it outside the solver: a coarse hard-mode scan runs at each candidate, and the best
+# one is solved. The candidates make the outermost ring span the projected AO radius.
 
 # %%
 width = problem.targets[0].shape[1]
@@ -101,7 +104,7 @@ print("searched" if kernel_scale is None else f"fixed at {kernel_scale}")
 # %%
 t0 = time.perf_counter()
 (fitted,) = fit_problems([problem], quality=QUALITY, kernel_scale=kernel_scale, grid=GRID,
-                         out=str(out_dir), progress=False, echo=print)
+                         loss=LOSS, out=str(out_dir), progress=False, echo=print)
 fit_seconds = time.perf_counter() - t0
 run = json.loads((out_dir / "run.json").read_text())
 ks = tuple(fitted["kernel_scale"])
@@ -144,17 +147,24 @@ fig.tight_layout()
 show(fig, "comparison.png")
 print(f"hard MSE {m_d['mse']:.5f} -> {m_f['mse']:.5f}, SSIM {m_d['ssim']:.3f} -> "
       f"{m_f['ssim']:.3f}")
-assert m_f["mse"] <= m_d["mse"], "the fit never ships something worse than the defaults"
+if GRID:  # the grid scored at the same kernel scale, with the same loss
+    print(f"fitted / grid: {fitted['mse_fitted'] / fitted['mse_grid']:.4f} with "
+          f"{fitted['evaluations']} evaluations against the grid's {fitted['evaluations_grid']}")
+    assert fitted["mse_fitted"] <= 1.005 * fitted["mse_grid"], "the fit lost to the grid"
+print("standard errors:", {n: fitted["stderr"][n] for n in names})
+for n, u in fitted["undetermined"].items():
+    print(f"{n} is not pinned by the data: any value {'>=' if u['side'] == 'above' else '<='} "
+          f"{u['bound']:.3g} gives the same error")
 
 # %% [markdown]
 # ## The loss per temperature stage
 #
-# `run.json` keeps one record per stage of the continuation: the temperature, the solver steps
-# it took, its final soft loss (the objective it minimised, at that temperature) and the hard
-# MSE of its parameters. The soft loss of a high temperature is a smoothed problem, so it is not
-# comparable across stages; the hard MSE is, and the fit returns the stage with the lowest.
-# Only the winning kernel scale's stages are recorded; `searched` lists every candidate's hard
-# MSE after its screening stages (right panel).
+# `run.json` keeps one record per stage of the continuation of the winning start: the
+# temperature, the solver steps it took, its final soft loss (the objective it minimised, at
+# that temperature) and the hard MSE of its radii (at their best intensity). The soft loss of a
+# high temperature is a smoothed problem, so it is not comparable across stages; the hard MSE
+# is. `searched` lists every kernel-scale candidate's best scan error (right panel) and every
+# start's final hard error.
 
 # %%
 stages = run["stages"]
@@ -172,20 +182,16 @@ ax[0].set_ylabel("mean squared error")
 ax[0].set_yscale("log")
 ax[0].legend(fontsize=8)
 ax[0].set_title("continuation stages")
-searched = run["searched"]
+searched = [c for c in run["searched"] if "kernel_scale" in c]
 bars = ax[1].bar([f"{c['kernel_scale'][0]:g}" for c in searched],
-                 [c["mse_screened"] if c["mse_screened"] is not None else np.nan
+                 [c["mse_scan_best"] if c["mse_scan_best"] is not None else np.nan
                   for c in searched])
 for bar, c in zip(bars, searched, strict=True):
     if tuple(c["kernel_scale"]) == ks:
-        # run.json's entry for the chosen scale may already include its later stages
-        after_all = c["mse_screened"] is not None and np.isclose(c["mse_screened"],
-                                                                 stages[-1]["hard_mse"])
-        ax[1].annotate("chosen" + (" (value after all stages)" if after_all else ""),
-                       (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+        ax[1].annotate("chosen", (bar.get_x() + bar.get_width() / 2, bar.get_height()),
                        textcoords="offset points", xytext=(0, 3), ha="center", fontsize=7)
 ax[1].set_xlabel("kernel scale candidate")
-ax[1].set_ylabel("hard MSE (run.json `searched`)")
+ax[1].set_ylabel("best hard MSE of the scan (run.json `searched`)")
 ax[1].set_title("kernel-scale search")
 fig.tight_layout()
 show(fig, "stages.png")

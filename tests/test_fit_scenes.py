@@ -1,4 +1,5 @@
-"""Fitting every built-in scene against real (small) Mitsuba ground truth, and the CLI."""
+"""Fitting every built-in scene and some scene files against real (small) Mitsuba ground truth,
+checked against the grid baseline; and the CLI."""
 
 from __future__ import annotations
 
@@ -16,20 +17,94 @@ from fit.solve import fit  # noqa: E402
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mitsuba")]  # renders and fits
 
 
-@pytest.mark.parametrize("scene", BUILTIN)
-def test_fit_beats_defaults_on_every_builtin_scene(scene, tmp_path_factory):
-    cache = tmp_path_factory.getbasetemp() / "gt-cache"
-    targets = scene_problem(scene, resolution=(32, 32), spp=64, views=1, cache=str(cache),
-                            progress=False).targets
-    t = targets[0]
-    assert t.effects.normals == (scene == "detail")
-    assert (t.mask is not None) == (scene == "terrain")
-    res = fit(targets, [(1.0, 1.0)], quality=4, progress=False)
-    assert res.ok, res.solver_result
+#: Scene files the fit was not tuned on: a room corner with boxes, and pillars on stairs.
+XML_SCENES = {
+    "corner": """<scene version="3.0.0">
+  <sensor type="perspective"><float name="fov" value="55"/>
+    <transform name="to_world"><lookat origin="2.2, 1.6, -2.6" target="0, 0.4, 0" up="0, 1, 0"/>
+    </transform></sensor>
+  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/>
+    <scale value="3"/></transform></shape>
+  <shape type="rectangle"><transform name="to_world"><scale value="3"/>
+    <translate z="1.5"/></transform></shape>
+  <shape type="rectangle"><transform name="to_world"><rotate y="1" angle="90"/>
+    <scale value="3"/><translate x="-1.5"/></transform></shape>
+  <shape type="cube"><transform name="to_world"><scale value="0.35"/>
+    <translate x="-0.8" y="0.35" z="0.9"/></transform></shape>
+  <shape type="cube"><transform name="to_world"><scale x="0.2" y="0.6" z="0.2"/>
+    <rotate y="1" angle="30"/><translate x="0.4" y="0.6" z="0.3"/></transform></shape>
+  <shape type="sphere"><point name="center" x="-0.2" y="0.25" z="-0.3"/>
+    <float name="radius" value="0.25"/></shape>
+</scene>
+""",
+    "stairs": """<scene version="3.0.0">
+  <sensor type="perspective"><float name="fov" value="45"/>
+    <transform name="to_world"><lookat origin="0, 2.4, -3.4" target="0, 0.5, 0.4" up="0, 1, 0"/>
+    </transform></sensor>
+  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/>
+    <scale value="4"/></transform></shape>
+  <shape type="cube"><transform name="to_world"><scale x="1.5" y="0.15" z="0.3"/>
+    <translate y="0.15" z="0.2"/></transform></shape>
+  <shape type="cube"><transform name="to_world"><scale x="1.5" y="0.3" z="0.3"/>
+    <translate y="0.3" z="0.8"/></transform></shape>
+  <shape type="cylinder"><point name="p0" x="-0.7" y="0" z="-0.5"/>
+    <point name="p1" x="-0.7" y="1.2" z="-0.5"/><float name="radius" value="0.12"/></shape>
+  <shape type="cylinder"><point name="p0" x="0.6" y="0" z="-0.4"/>
+    <point name="p1" x="0.6" y="1.0" z="-0.4"/><float name="radius" value="0.18"/></shape>
+</scene>
+""",
+}
+
+#: The fit's hard MSE against the grid's, at most (the grid scored with the same loss at the
+#: fit's kernel scale), and its evaluations against the grid's on three-parameter problems.
+RATIO = 1.005
+EVALUATIONS = 0.05
+
+
+def _fit_and_grid(targets, radii, label):
+    from fit.baseline import grid_search
+    from fit.solve import kernel_scale_candidates
+
+    width = targets[0].shape[1]
+    candidates = kernel_scale_candidates(float(np.median(radii)), 4, width)
+    res = fit(targets, candidates, quality=4, progress=False)
+    assert res.ok, (label, res.solver_result)
     assert all(np.isfinite(v) for v in res.params.values())
     assert 0 < res.params["accept_radius"] < res.params["reject_radius"]
-    assert res.params["intensity"] > 0
-    assert res.mse_fitted < res.mse_default, (scene, res.mse_fitted, res.mse_default)
+    g = grid_search(targets, res.kernel_scale, quality=4)
+    assert res.mse_fitted <= RATIO * g.mse, (label, res.mse_fitted, g.mse, res.params, g.params)
+    if len(res.params) == 3:
+        assert res.evaluations <= EVALUATIONS * g.evaluations, (label, res.evaluations)
+    return res
+
+
+@pytest.mark.parametrize("scene", [*BUILTIN, "detail (no normals)"])
+def test_fit_matches_the_grid_on_every_builtin_scene(scene, tmp_path_factory):
+    import dataclasses
+
+    from fit.objective import Target
+
+    cache = tmp_path_factory.getbasetemp() / "gt-cache"
+    name = scene.split(" ")[0]
+    p = scene_problem(name, resolution=(64, 64), spp=64, views=1, cache=str(cache),
+                      progress=False)
+    targets = p.targets
+    assert targets[0].effects.normals == (name == "detail")
+    assert (targets[0].mask is not None) == (name == "terrain")
+    if scene != name:
+        targets = [Target(z=t.z, ao=t.ao, weight=t.weight, normals=None, mask=t.mask,
+                          effects=dataclasses.replace(t.effects, normals=False))
+                   for t in targets]
+    _fit_and_grid(targets, p.radii_px, scene)
+
+
+@pytest.mark.parametrize("name", sorted(XML_SCENES))
+def test_fit_matches_the_grid_on_scene_files(name, tmp_path):
+    path = tmp_path / f"{name}.xml"
+    path.write_text(XML_SCENES[name])
+    p = scene_problem(str(path), resolution=(64, 64), spp=64, views=1,
+                      cache=str(tmp_path / "cache"), progress=False)
+    _fit_and_grid(p.targets, p.radii_px, name)
 
 
 def test_cli_end_to_end_and_errors(tmp_path, capsys):
@@ -43,7 +118,8 @@ def test_cli_end_to_end_and_errors(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "fitted (lm)" in text and "grid" in text and "default" in text
     params = json.loads((out / "params.json").read_text())
-    assert params["mse_fitted"] <= params["mse_default"]
+    assert params["mse_fitted"] <= RATIO * params["mse_grid"]
+    assert params["loss"] == "linear" and params["mse_srgb_fitted"] > 0
     assert params["scenes"] == ["crevices"] and params["resolution"] == [24, 24]
     assert (out / "report.png").exists() and (out / "run.json").exists()
 

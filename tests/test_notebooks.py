@@ -111,7 +111,7 @@ def test_01_quickstart(kernel_env, cache, tmp_path):
 def test_02_fit_a_scene(kernel_env, cache, tmp_path):
     out = tmp_path / "out"
     nb = execute("02_fit_a_scene", {"RESOLUTION": (32, 32), "SPP": 16, "QUALITY": 2,
-                                    "SEARCH_KERNEL_SCALE": False, "GRID": False,
+                                    "SEARCH_KERNEL_SCALE": False, "GRID": True,
                                     "CACHE": str(cache), "OUT": str(out)}, tmp_path)
     check_ran(nb, min_figures=2)
     for f in ("params.json", "run.json", "report.png", "hdao_constants.hlsl", "comparison.png",
@@ -119,7 +119,8 @@ def test_02_fit_a_scene(kernel_env, cache, tmp_path):
         assert (out / f).stat().st_size > 0
     params = json.loads((out / "params.json").read_text())
     assert params["quality"] == 2 and params["resolution"] == [32, 32]
-    assert params["mse_fitted"] <= params["mse_default"]
+    # the grid baseline scored at the same kernel scale: the fit must not lose to it
+    assert params["mse_fitted"] <= 1.005 * params["mse_grid"]
     run = json.loads((out / "run.json").read_text())
     assert len(run["stages"]) >= 2 and len(run["kernel_scale_candidates"]) == 1
     assert "notebook ran in" in stdout(nb)

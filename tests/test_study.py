@@ -94,8 +94,10 @@ def test_json_holds_one_fit_per_scene_and_quality(run):
     assert data["timing"]["resolution"] == [64, 36]
     for r in rows:
         assert r["ok"] and r["effect"] == "depth" and r["normals"] is False
-        # the fit returns the best stage, its start (the sample's defaults) included
-        assert r["mse_fitted"] <= r["mse_default"] * (1 + 1e-6)
+        # the grid baseline at the fit's kernel scale, beside the fit
+        assert r["mse_fitted"] <= 1.005 * r["mse_grid"], (r["mse_fitted"], r["mse_grid"])
+        assert r["fit_over_grid"] == pytest.approx(r["mse_fitted"] / r["mse_grid"])
+        assert r["evaluations"] <= 0.05 * r["evaluations_grid"]
         assert 0 < r["mse_fitted"] and -1 <= r["ssim_fitted"] <= 1
         t = times[("depth", r["quality"])]
         assert r["hard_ms"] == t["hard_ms"] and r["soft_ms"] == t["soft_ms"]
@@ -106,6 +108,7 @@ def test_json_holds_one_fit_per_scene_and_quality(run):
     assert [p["quality"] for p in per] == [1, 2]
     assert per[-1]["hard_time_share"] == 1.0
     assert per[0]["mse_fitted_mean"] == rows[0]["mse_fitted"]
+    assert per[0]["mse_grid_mean"] == rows[0]["mse_grid"]
 
 
 def test_fitted_error_is_reproduced_from_the_cached_ground_truth(run):
@@ -126,6 +129,8 @@ def test_fitted_error_is_reproduced_from_the_cached_ground_truth(run):
     for r in data["fits"]:
         (mse,) = hard_mse([t], r["params"], tuple(r["kernel_scale"]), r["quality"])
         assert mse == pytest.approx(r["mse_fitted"], rel=1e-5)
+        (mse,) = hard_mse([t], r["params_grid"], tuple(r["kernel_scale"]), r["quality"])
+        assert mse == pytest.approx(r["mse_grid"], rel=1e-5)
         var = float(np.mean(gb.ao_var[np.asarray(t.counted)], dtype=np.float64))
         assert r["gt_mean_var"] == pytest.approx(var)
 
@@ -152,6 +157,7 @@ def test_markdown_rows_equal_the_json(run):
     assert len(fits) == len(data["fits"])
     columns = {
         "quality": "quality", "MSE default": "mse_default", "MSE fitted": "mse_fitted",
+        "MSE grid": "mse_grid", "fit/grid": "fit_over_grid", "grid s": "grid_seconds",
         "SSIM default": "ssim_default", "SSIM fitted": "ssim_fitted", "GT var": "gt_mean_var",
         "hard ms": "hard_ms", "soft ms": "soft_ms", "fit s": "fit_seconds",
     }
@@ -165,7 +171,8 @@ def test_markdown_rows_equal_the_json(run):
     summary = _table(tables, "Mean over scenes")
     columns = {
         "quality": "quality", "lines": "lines", "MSE default": "mse_default_mean",
-        "MSE fitted": "mse_fitted_mean", "SSIM fitted": "ssim_fitted_mean",
+        "MSE fitted": "mse_fitted_mean", "MSE grid": "mse_grid_mean",
+        "SSIM fitted": "ssim_fitted_mean",
         "gain share": "gain_share", "hard ms": "hard_ms_mean", "soft ms": "soft_ms_mean",
         "time share": "hard_time_share",
     }
@@ -197,8 +204,10 @@ def test_plot_draws_the_json(run, tmp_path):
     _, _, data = run
     shown = study.plot(data, str(tmp_path / "again.png"))
     rows = sorted(data["fits"], key=lambda r: r["quality"])
+    x = [r["hard_ms"] for r in rows]
     assert shown["error_vs_ms"] == {
-        "crevices": {"x": [r["hard_ms"] for r in rows], "y": [r["mse_fitted"] for r in rows]}
+        "crevices": {"x": x, "y": [r["mse_fitted"] for r in rows]},
+        "crevices (grid)": {"x": x, "y": [r["mse_grid"] for r in rows]},
     }
     gt = data["groundtruth"]["entries"]
     spp = [float(e["spp"]) for e in gt]
@@ -212,7 +221,8 @@ def test_plot_draws_the_json(run, tmp_path):
 
 
 def _rows(mses, ms):
-    return [{"quality": q, "mse_fitted": m, "mse_default": 0.05, "ssim_fitted": 0.5,
+    return [{"quality": q, "mse_fitted": m, "mse_grid": m, "mse_default": 0.05,
+             "ssim_fitted": 0.5,
              "hard_ms": t, "soft_ms": 2 * t} for q, m, t in zip((1, 2, 3, 4), mses, ms,
                                                                 strict=True)]
 
