@@ -252,7 +252,12 @@ def _jax_fns(jax, q, ks, normals, mask, t):
     return fast, plain, z, jnp.asarray(PARAMS[:k])
 
 
-@pytest.mark.parametrize("name,q,ks,normals,mask,t", CASES, ids=IDS)
+# soft_normals_q1 is left out: it runs the same scan and jvp as soft_normals_mask (the mask and
+# the kernel scale act outside the gather loop), and each case compiles for seconds.
+JAX_CASES = [c for c in CASES if c[0] != "soft_normals_q1"]
+
+
+@pytest.mark.parametrize("name,q,ks,normals,mask,t", JAX_CASES, ids=[c[0] for c in JAX_CASES])
 def test_jax_values_reverse_and_forward_mode(jax, name, q, ks, normals, mask, t):
     import jax.numpy as jnp
 

@@ -128,10 +128,12 @@ def _jax_fn(hdj, quality, with_n, with_m):
 @pytest.mark.parametrize("mode", ["fwd", "rev"])
 @pytest.mark.parametrize("config", ["mask_q2", "normals_mask_q2"])
 def test_jax_check_grads(hdj, config, mode):
+    """Second order through the scan's custom_jvp, at quality 1: order 2 compiles slowly with
+    the number of gathers, and ring 1's two gathers already carry the scan from one to the next
+    (every gather runs the same scan body)."""
     from jax.test_util import check_grads
 
-    q = 1 if config == "normals_mask_q2" else 2  # order 2 through the scan is costly: keep small
-    f, args = _jax_fn(hdj, q, *CONFIGS[config][1:])
+    f, args = _jax_fn(hdj, 1, *CONFIGS[config][1:])
     check_grads(jax.jit(f), args, order=2, modes=[mode], eps=1e-6, atol=1e-5, rtol=1e-5)
 
 
