@@ -352,6 +352,24 @@ def test_jax_traced_temperature(jax):
         jax.grad(lambda t: hdj.hdao(z, quality=1, temperature=t, kernel="native").sum())(0.2)
 
 
+def test_jax_rejected_parameters_give_nan_per_item(jax):
+    """Below the front-end's checks, parameters the kernel rejects (here reject = 0, what a
+    solver's all-zero placeholder state holds) give NaN for that item only, not an error."""
+    import jax.numpy as jnp
+
+    import hdao_diff.jax as hdj
+    from hdao_diff.jax import _native
+    from hdao_diff.pattern import recipe
+
+    z = jnp.asarray(_scene()[0])
+    rec = recipe(1, (1.0, 1.0))
+    f = jax.jit(jax.vmap(lambda r: _native.hdao(z, rec, r, 0.003, 2.0, temperature=0.2)))
+    out = np.asarray(f(jnp.asarray([0.07, 0.0])))
+    assert np.isnan(out[1]).all()
+    _close(out[0], hdj.hdao(z, 0.07, 0.003, 2.0, quality=1, kernel_scale=(1.0, 1.0),
+                            temperature=0.2, kernel="compiled"), "the valid item")
+
+
 def test_jax_second_order_runs_the_compiled_path(jax):
     """Hessians (reverse over forward and forward over reverse) equal the compiled path's."""
     z, p, n = _jax_inputs(jax, True)

@@ -13,7 +13,16 @@
 // (0,) when that input's tangent is zero; vjp adds the cotangent g (B?, H, W).
 // Attributes: norm, accept_floor, angle_floor, gate_centre (f64); soft, has_normals, has_mask
 // (i32); lanes, normal_pairs (i32 arrays of 8); vjp: need_z, need_normals, need_params (i32).
+//
+// Parameters the kernel rejects (reject <= 0, a non-finite value, T <= 0 when soft) give NaN
+// outputs for the batch items concerned instead of failing the executable: a user's bad input
+// is reported by the JAX front-end's checks (eqx.error_if), while solvers (optimistix) evaluate
+// linearised functions at placeholder states, all zeros, whose results they discard, and a
+// batched solve must not lose every item to one item's step.
+#include <algorithm>
 #include <cstdint>
+#include <cstring>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -135,6 +144,29 @@ ffi::Error Status(int32_t rc) {
   return ffi::Error::Internal(std::string("hdao native kernel: ") + hdao_last_error());
 }
 
+template <typename P>
+P* Off(P* p, int64_t n) {
+  return p ? p + n : nullptr;
+}
+
+bool ParamsError() { return std::strncmp(hdao_last_error(), "params:", 7) == 0; }
+
+// run(b0, nb) calls the kernel on items [b0, b0 + nb); outs are (pointer, elements per item).
+// On a parameter error, items are run one by one and those the kernel rejects become NaN.
+template <typename F, typename Run>
+ffi::Error Tolerant(int64_t batch, Run run, std::initializer_list<std::pair<F*, int64_t>> outs) {
+  int32_t rc = run(0, batch);
+  if (rc == 0 || !ParamsError()) return Status(rc);
+  for (int64_t b = 0; b < batch; ++b) {
+    rc = run(b, 1);
+    if (rc == 0) continue;
+    if (!ParamsError()) return Status(rc);
+    for (const auto& [p, n] : outs)
+      if (p) std::fill(p + b * n, p + (b + 1) * n, std::numeric_limits<F>::quiet_NaN());
+  }
+  return ffi::Error::Success();
+}
+
 template <ffi::DataType T>
 const ffi::NativeType<T>* Data(ffi::Buffer<T> b, bool present) {
   return present ? b.typed_data() : nullptr;
@@ -170,9 +202,16 @@ ffi::Error Forward(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask
   if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
       e.failure())
     return e;
-  return Status(Kernel<F>::forward(&k.c, k.batch, k.s, z.typed_data(),
-                                   Data(normals, k.c.has_normals), MaskData(mask, k.c.has_mask),
-                                   params.typed_data(), ao->typed_data()));
+  const int64_t hw = int64_t{k.c.h} * k.c.w;
+  const F* n = Data(normals, k.c.has_normals);
+  const uint8_t* m = MaskData(mask, k.c.has_mask);
+  F* out = ao->typed_data();
+  auto run = [&](int64_t b0, int64_t nb) {
+    return Kernel<F>::forward(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z,
+                              Off(n, b0 * k.s.normals), Off(m, b0 * k.s.mask),
+                              params.typed_data() + b0 * k.s.params, out + b0 * hw);
+  };
+  return Tolerant<F>(k.batch, run, {{out, hw}});
 }
 
 template <ffi::DataType T>
@@ -210,12 +249,20 @@ ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   }
   // the kernel reads a parameter tangent always: absent, a zero one shared by the batch
   std::vector<F> zero_tp(has_tp ? 0 : kk * HDAO_NPARAM, F(0));
-  return Status(Kernel<F>::jvp(&k.c, k.batch, k.s, z.typed_data(),
-                               Data(normals, k.c.has_normals), MaskData(mask, k.c.has_mask),
-                               params.typed_data(), static_cast<int32_t>(kk), ts,
-                               Data(t_z, has_tz), Data(t_normals, has_tn),
-                               has_tp ? t_params.typed_data() : zero_tp.data(), nullptr,
-                               t_ao->typed_data()));
+  const F* n = Data(normals, k.c.has_normals);
+  const uint8_t* m = MaskData(mask, k.c.has_mask);
+  const F* tz = Data(t_z, has_tz);
+  const F* tn = Data(t_normals, has_tn);
+  const F* tp = has_tp ? t_params.typed_data() : zero_tp.data();
+  F* out = t_ao->typed_data();
+  auto run = [&](int64_t b0, int64_t nb) {
+    return Kernel<F>::jvp(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals),
+                          Off(m, b0 * k.s.mask), params.typed_data() + b0 * k.s.params,
+                          static_cast<int32_t>(kk), ts, Off(tz, b0 * ts.z),
+                          Off(tn, b0 * ts.normals), tp + b0 * ts.params, nullptr,
+                          out + b0 * kk * hw);
+  };
+  return Tolerant<F>(k.batch, run, {{out, kk * hw}});
 }
 
 template <ffi::DataType T>
@@ -238,12 +285,19 @@ ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   if (need_z.has_error()) return need_z.error();
   if (need_n.has_error()) return need_n.error();
   if (need_p.has_error()) return need_p.error();
-  return Status(Kernel<F>::vjp(
-      &k.c, k.batch, k.s, z.typed_data(), Data(normals, k.c.has_normals),
-      MaskData(mask, k.c.has_mask), params.typed_data(), g.typed_data(),
-      *need_z ? g_z->typed_data() : nullptr,
-      (*need_n && k.c.has_normals) ? g_normals->typed_data() : nullptr,
-      *need_p ? g_params->typed_data() : nullptr));
+  const int64_t hw = int64_t{k.c.h} * k.c.w;
+  const F* n = Data(normals, k.c.has_normals);
+  const uint8_t* m = MaskData(mask, k.c.has_mask);
+  F* gz = *need_z ? g_z->typed_data() : nullptr;
+  F* gn = (*need_n && k.c.has_normals) ? g_normals->typed_data() : nullptr;
+  F* gp = *need_p ? g_params->typed_data() : nullptr;
+  auto run = [&](int64_t b0, int64_t nb) {
+    return Kernel<F>::vjp(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals),
+                          Off(m, b0 * k.s.mask), params.typed_data() + b0 * k.s.params,
+                          g.typed_data() + b0 * hw, Off(gz, b0 * hw), Off(gn, b0 * 3 * hw),
+                          Off(gp, b0 * HDAO_NPARAM));
+  };
+  return Tolerant<F>(k.batch, run, {{gz, hw}, {gn, 3 * hw}, {gp, HDAO_NPARAM}});
 }
 
 template <ffi::DataType T>

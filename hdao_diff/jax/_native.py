@@ -272,6 +272,8 @@ def _fwd_batch(args, dims, *, cfg):
 
 def _vjp_batch(args, dims, *, cfg, need):
     ops, size, b = _merge(args, dims, (*_ranks(cfg), 2))
+    if ops[6].ndim == 2:  # the kernel reads a dense cotangent per item
+        ops[6] = jnp.broadcast_to(ops[6], (size * (b or 1), *ops[6].shape))
     outs = vjp_p.bind(*ops, cfg=cfg, need=need)
     return ([_split(o, size, b) if nd else o for o, nd in zip(outs, need, strict=True)],
             [0 if nd else None for nd in need])
