@@ -69,6 +69,8 @@ GRAD_CASES = [
     ("soft_normals_q1", 1, (2.0, 1.5), True, False, 0.5, {}),
     ("soft_accept_floor", 2, (1.0, 1.0), True, False, 0.3, {1: 0.0}),  # max(.) on its floor
     ("soft_angle_floor", 1, (1.0, 1.0), True, True, 0.2, {4: 1.0}),  # clip(.) on its floor
+    # steep enough that the derivative pass cannot reflect exponentials (float64: T < 0.0044)
+    ("soft_steep_direct", 1, (1.0, 1.0), True, True, 0.004, {0: 0.3, 1: 0.01}),
     ("hard_normals_mask", 2, (1.0, 1.0), True, True, None, {}),
     ("hard_mask", 2, (1.0, 1.0), False, True, None, {}),
 ]

@@ -94,6 +94,7 @@ HDAO_INLINE float vexp(float x) {
   return fma_(y, scale, scale);
 }
 
+// one: the bound K of `b_term`'s reflected exponentials (relative to c1, c2).
 // sig: the sigmoids' exp argument bound. exp: the reflected forward's bound on its exp
 // arguments; 2 / T must stay below exp - lim - margin so that a clamped sample's reflection is
 // dropped (or rounds 1 + e to 1) exactly as the direct test. sky: the value planes' stand-in
@@ -101,9 +102,11 @@ HDAO_INLINE float vexp(float x) {
 template <class T> struct Lim;
 template <> struct Lim<double> {
   static constexpr double sig = 700.0, exp = 700.0, margin = 5.0, sky = -1e300;
+  static constexpr double one = 3.4934271057485095e19;  // K = e^45: 1 / (1 + 1/K) rounds to 1
 };
 template <> struct Lim<float> {
   static constexpr float sig = 80.0f, exp = 86.0f, margin = 5.0f, sky = -1e30f;
+  static constexpr float one = 65659968.0f;  // K = e^18
 };
 
 // sigmoid(x), its exp argument clamped so that neither overflow nor a subnormal result occurs.
@@ -188,12 +191,17 @@ template <class T> struct Item {
   // and the sample exponentials stay in range at this temperature.
   bool reflect;
   T c1, c2;
+  T kc1, kc2;  // c1 K, c2 K: reflected e's above these have a sigmoid of 1 in T
+  T b1;        // exp(lim + 1): an e above it drops its pair
 };
 
 // Scratch a row needs, per participating thread.
+// Row-sized buffers, then tile-sized ones: the occlusion sums, the reflected passes' sample
+// exponentials (the tile's rows and those its B samples lie on), the derivative sums per pixel
+// (see `grad_cols`) and the JVP's sample-tangent sums (tk_rows of them).
 template <class T> struct Rows {
   T *zc, *znc, *occ, *Sc, *Scn, *Sa, *Sr, *Sia, *Sir, *Sns, *cAz, *cBz, *cAn, *cBn, *G, *Tk;
-  T *occT, *Dp, *Dn, *Dd;  // tile-sized: occlusion sums; the reflected forward's denominators
+  T *occT, *E1, *E2, *tS, *tTk;  // tS: Sc, Scn, Sa, Sr, Sia, Sir, Sns, each tile-sized
 };
 constexpr int kRowBufs = 15;  // arrays before Tk
 
@@ -220,6 +228,7 @@ template <class T> struct Call {
   T* scratch;  // per-slot row buffers
   int64_t row_stride;  // elements of scratch per slot
   int tk_rows;         // rows of Tk (JVP tangents)
+  int smp_reach;       // the largest |dy| of a sample
   double* part;        // per-tile partial sums (kParts each)
   // JVP
   int kc;  // tangents in this chunk
@@ -247,8 +256,12 @@ template <class T> Rows<T> rows_of(const Call<T>& k, int slot) {
              &r.Sir, &r.Sns, &r.cAz, &r.cBz, &r.cAn, &r.cBn, &r.G, &r.Tk};
   for (int i = 0; i < kRowBufs + 1; ++i) *f[i] = b + i * W;
   T* t = b + (kRowBufs + k.tk_rows) * W;
-  const int64_t tw = (int64_t)k.tile * W;
-  r.occT = t, r.Dp = t + tw, r.Dn = t + 2 * tw, r.Dd = t + 3 * tw;
+  const int64_t tw = (int64_t)k.tile * W, ew = (int64_t)(k.tile + k.smp_reach) * W;
+  r.occT = t, t += tw;
+  r.E1 = t, t += ew;
+  r.E2 = t, t += ew;
+  r.tS = t, t += 7 * tw;
+  r.tTk = t;
   return r;
 }
 
@@ -299,9 +312,11 @@ template <class T> int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const
     it.reflect = span <= (double)Lim<T>::exp - lim - (double)Lim<T>::margin;
     it.c1 = it.reflect ? vexp(T(2) * it.accept * sp.ia) : T(0);
     it.c2 = it.reflect ? vexp(T(-2) * it.reject * sp.ir) : T(0);
+    it.kc1 = it.c1 * Lim<T>::one, it.kc2 = it.c2 * Lim<T>::one;
+    it.b1 = (T)__builtin_exp(lim + 1.0);
   } else {
     it.reflect = false;
-    it.c1 = it.c2 = T(0);
+    it.c1 = it.c2 = it.kc1 = it.kc2 = it.b1 = T(0);
     sp.ia = sp.ir = it.iang = T(0);
     it.dia_dm = it.dm_da = it.dm_dr = it.dir_dr = it.diang_daa = T(0);
   }
@@ -482,100 +497,117 @@ template <class T, bool SOFT, bool NORM> void value_row(const Call<T>& k, int i,
 // Where p - o leaves the image the B sample is clamped: computed directly. Exponent arguments
 // are clamped to +-Lim::exp (not the cutoff); `set_item` enables this only at temperatures
 // where a clamped reflection is still dropped exactly (sky samples included).
-template <class T, bool CLAMP, bool P, bool M>
-HDAO_INLINE void reflect_pass1(int j0, int j1, int dx, int W, const T* zu, const T* za, T* dp,
-                               T* dn, T* dd, const Item<T>& it) {
+template <class T, bool CLAMP>
+HDAO_INLINE void reflect_pass1(int j0, int j1, int dx, int W, const T* zu, const T* za, T* e1o,
+                               T* e2o, const Item<T>& it) {
   const T L = Lim<T>::exp;
   const Soft<T>& sp = it.sp;
-  T* __restrict op = dp;
-  T* __restrict on = dn;
-  T* __restrict od = dd;
+  T* __restrict o1 = e1o;
+  T* __restrict o2 = e2o;
 #pragma GCC ivdep
   for (int j = j0; j < j1; ++j) {
     const int ja = CLAMP ? clampi((int64_t)j + dx, W) : j + dx;
     const T d = zu[j] - za[ja];
-    const T e1 = vexp(mn(mx((sp.a - d) * sp.ia, -L), L));
-    const T e2 = vexp(mn(mx((d - sp.r) * sp.ir, -L), L));
-    if (P) op[j] = (T(1) + e1) * (T(1) + e2);
-    if (M) on[j] = e1 * e2, od[j] = (e1 + it.c1) * (e2 + it.c2);
+    o1[j] = vexp(mn(mx((sp.a - d) * sp.ia, -L), L));
+    o2[j] = vexp(mn(mx((d - sp.r) * sp.ir, -L), L));
   }
 }
 
-template <class T, bool CLAMP>
-HDAO_INLINE void reflect_pass1_row(int dx, int W, const T* zu, const T* za, T* dp, T* dn, T* dd,
-                                   const Item<T>& it, int j0, int j1) {
-  if (dp && dn) reflect_pass1<T, CLAMP, true, true>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
-  else if (dp) reflect_pass1<T, CLAMP, true, false>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
-  else reflect_pass1<T, CLAMP, false, true>(j0, j1, dx, W, zu, za, dp, dn, dd, it);
+// Pass 1 of one sample and path: the exponentials of rows [u0, u1) into E1, E2 (row u - u0).
+template <class T> void reflect_exps(const Call<T>& k, const T* src, int dx, int dy, int u0,
+                                     int u1, const Rows<T>& R) {
+  const int W = k.W;
+  const Cols c = interior(dx, W);
+  for (int u = u0; u < u1; ++u) {
+    const T* zu = src + (int64_t)u * W;
+    const T* za = src + (int64_t)clampi((int64_t)u + dy, k.H) * W;
+    T* e1 = R.E1 + (int64_t)(u - u0) * W;
+    T* e2 = R.E2 + (int64_t)(u - u0) * W;
+    reflect_pass1<T, true>(0, c.lo, dx, W, zu, za, e1, e2, k.it);
+    reflect_pass1<T, false>(c.lo, c.hi, dx, W, zu, za, e1, e2, k.it);
+    reflect_pass1<T, true>(c.hi, W, dx, W, zu, za, e1, e2, k.it);
+  }
 }
 
-// Pass 2, one row: occ += w * value, the B term reflected (REFL) or direct (clamped reads).
+// The B sample's denominator terms: reflected from pixel p - o's exponentials (REFL) or
+// direct (clamped reads). Nb / Db is its sigmoid product; n1b / Db and n2b / Db are its
+// q1 = 1 - s1 and q2 = 1 - s2.
+template <class T> struct BTerm { T Nb, Db, n1b, n2b; };
+
+template <class T, bool REFL>
+HDAO_INLINE BTerm<T> b_term(T dB, T E1p, T E2p, const Item<T>& it) {
+  BTerm<T> o;
+  if (REFL) {
+    // Bounded so that Nb, Db never overflow: above c K the B sample's sigmoid is 1 in T.
+    const T e1 = mn(E1p, it.kc1), e2 = mn(E2p, it.kc2);
+    const T f1 = e1 + it.c1, f2 = e2 + it.c2;
+    o.Nb = e1 * e2, o.Db = f1 * f2, o.n1b = it.c1 * f2, o.n2b = it.c2 * f1;
+  } else {
+    const T L = Lim<T>::exp;
+    const T e1 = mn(vexp(mn(mx((it.sp.a - dB) * it.sp.ia, -L), L)), it.b1);
+    const T e2 = mn(vexp(mn(mx((dB - it.sp.r) * it.sp.ir, -L), L)), it.b1);
+    const T d1 = T(1) + e1, d2 = T(1) + e2;
+    o.Nb = T(1), o.Db = d1 * d2, o.n1b = e1 * d2, o.n2b = e2 * d1;
+  }
+  return o;
+}
+
+// Pass 2 of the forward, one row: occ += w * value.
 template <class T, bool REFL, bool CLAMP>
 HDAO_INLINE void reflect_pass2(int j0, int j1, int dx, int W, T w, const T* zc, const T* zb,
-                               const T* dp, const T* dn, const T* dd, T* occ,
+                               const T* eA1, const T* eA2, const T* eB1, const T* eB2, T* occ,
                                const Item<T>& it) {
-  const T L = Lim<T>::exp;
-  const Soft<T>& sp = it.sp;
   T* __restrict o = occ;
 #pragma GCC ivdep
   for (int j = j0; j < j1; ++j) {
     const int jb = CLAMP ? clampi((int64_t)j - dx, W) : j - dx;
-    T v;
-    if (REFL) {
-      const T t = dp[j] * dd[jb];
-      const T num = dn[jb];
-      v = t < sp.big * num ? num / t : T(0);
-    } else {
-      const T d = zc[j] - zb[jb];
-      const T e1 = vexp(mn(mx((sp.a - d) * sp.ia, -L), L));
-      const T e2 = vexp(mn(mx((d - sp.r) * sp.ir, -L), L));
-      const T prod = dp[j] * ((T(1) + e1) * (T(1) + e2));
-      const T v0 = T(1) / mn(prod, sp.big);
-      v = prod < sp.big ? v0 : T(0);
-    }
-    o[j] += w * v;
+    const T Da = (T(1) + mn(eA1[j], it.b1)) * (T(1) + mn(eA2[j], it.b1));
+    const BTerm<T> b = b_term<T, REFL>(zc[j] - zb[jb], REFL ? eB1[jb] : T(0),
+                                       REFL ? eB2[jb] : T(0), it);
+    const T t = Da * b.Db;
+    o[j] += w * (t < it.sp.big * b.Nb ? b.Nb / t : T(0));
   }
+}
+
+// Rows [u0, u1) a sample's pass 1 covers for the tile [r0, r1): its rows and its B rows.
+HDAO_INLINE void b_rows(int r0, int r1, int dy, int H, int& u0, int& u1) {
+  u0 = mx(mn(r0, r0 - dy), 0), u1 = mn(mx(r1, r1 - dy), H);
 }
 
 template <class T, bool NORM> void reflect_tile(const Call<T>& k, int r0, int r1,
                                                 const Rows<T>& R) {
   const int W = k.W, H = k.H;
   const Item<T>& it = k.it;
-  const int64_t nr = r1 - r0;
-  memset(R.occT, 0, sizeof(T) * nr * W);
+  memset(R.occT, 0, sizeof(T) * (r1 - r0) * W);
   for (int s = 0; s < k.n_smp; ++s) {
     const Sample& sm = k.smp[s];
     const int dx = sm.dx, dy = sm.dy;
     const T w = (T)sm.w;
     const Cols c = interior(dx, W);
+    int u0, u1;
+    b_rows(r0, r1, dy, H, u0, u1);
     for (int path = 0; path < (NORM ? 2 : 1); ++path) {
       const T* src = path ? k.zn : k.zs;
-      const int u0 = mx(mn(r0, r0 - dy), 0), u1 = mn(mx(r1, r1 - dy), H);
-      for (int u = u0; u < u1; ++u) {
-        const bool inT = u >= r0 && u < r1, inM = u >= r0 - dy && u < r1 - dy;
-        const T* zu = src + (int64_t)u * W;
-        const T* za = src + (int64_t)clampi((int64_t)u + dy, H) * W;
-        T* dp = inT ? R.Dp + (u - r0) * (int64_t)W : nullptr;
-        T* dn = inM ? R.Dn + (u - (r0 - dy)) * (int64_t)W : nullptr;
-        T* dd = inM ? R.Dd + (u - (r0 - dy)) * (int64_t)W : nullptr;
-        reflect_pass1_row<T, true>(dx, W, zu, za, dp, dn, dd, it, 0, c.lo);
-        reflect_pass1_row<T, false>(dx, W, zu, za, dp, dn, dd, it, c.lo, c.hi);
-        reflect_pass1_row<T, true>(dx, W, zu, za, dp, dn, dd, it, c.hi, W);
-      }
+      reflect_exps(k, src, dx, dy, u0, u1, R);
       for (int i = r0; i < r1; ++i) {
         const int64_t rbr = (int64_t)i - dy;
         const bool refl = rbr >= 0 && rbr < H;
         const int64_t rb = clampi(rbr, H);
         const T* zc = src + (int64_t)i * W;
         const T* zb = src + rb * W;
-        const T* dp = R.Dp + (i - r0) * (int64_t)W;
-        const T* dn = refl ? R.Dn + (rb - (r0 - dy)) * (int64_t)W : nullptr;
-        const T* dd = refl ? R.Dd + (rb - (r0 - dy)) * (int64_t)W : nullptr;
-        T* occ = R.occT + (i - r0) * (int64_t)W;
-        reflect_pass2<T, false, true>(0, c.lo, dx, W, w, zc, zb, dp, dn, dd, occ, it);
-        if (refl) reflect_pass2<T, true, false>(c.lo, c.hi, dx, W, w, zc, zb, dp, dn, dd, occ, it);
-        else reflect_pass2<T, false, false>(c.lo, c.hi, dx, W, w, zc, zb, dp, dn, dd, occ, it);
-        reflect_pass2<T, false, true>(c.hi, W, dx, W, w, zc, zb, dp, dn, dd, occ, it);
+        const T* eA1 = R.E1 + (int64_t)(i - u0) * W;
+        const T* eA2 = R.E2 + (int64_t)(i - u0) * W;
+        const T* eB1 = R.E1 + (rb - u0) * W;
+        const T* eB2 = R.E2 + (rb - u0) * W;
+        T* occ = R.occT + (int64_t)(i - r0) * W;
+        reflect_pass2<T, false, true>(0, c.lo, dx, W, w, zc, zb, eA1, eA2, eB1, eB2, occ, it);
+        if (refl)
+          reflect_pass2<T, true, false>(c.lo, c.hi, dx, W, w, zc, zb, eA1, eA2, eB1, eB2, occ,
+                                        it);
+        else
+          reflect_pass2<T, false, false>(c.lo, c.hi, dx, W, w, zc, zb, eA1, eA2, eB1, eB2, occ,
+                                         it);
+        reflect_pass2<T, false, true>(c.hi, W, dx, W, w, zc, zb, eA1, eA2, eB1, eB2, occ, it);
       }
     }
   }
@@ -652,7 +684,135 @@ void grad_row(const Call<T>& k, int i, const Rows<T>& R, Post& post) {
     grad_cols<T, NORM, false>(c.lo, c.hi, sm.dx, W, w, zc, zA, zB, znc, nA, nB, uA, uB, R,
                               k.it);
     grad_cols<T, NORM, true>(c.hi, W, sm.dx, W, w, zc, zA, zB, znc, nA, nB, uA, uB, R, k.it);
-    post(sm, ra, rb, c);
+    post(0, sm, i, ra, rb, c, R.cAz, R.cBz);
+    if (NORM) post(1, sm, i, ra, rb, c, R.cAn, R.cBn);
+  }
+}
+
+// The derivative pass with reflected exponentials (see `reflect_tile`), for a tile: per
+// sample and path, pass 1 as in the forward, then per row the pair's value and derivatives
+// from the A sample's and the reflected B sample's terms, with one division: with
+// t = Da Db, 1 / Da = Db / t and 1 / Db = Da / t. The per-pixel sums go to the tile-sized
+// arrays (tS), the forward's value to occT when OCC (the same bits as the forward), the
+// coefficients of the sample texels to R.cAz, R.cBz for `post`.
+template <class T, bool PATH1, bool OCC, bool REFL, bool CLAMP>
+HDAO_INLINE void grad_cols_r(int j0, int j1, int dx, int W, T w, const T* zc, const T* zA,
+                             const T* zB, const T* eA1, const T* eA2, const T* eB1,
+                             const T* eB2, const T* uA, const T* uB, T* occ, T* const* S,
+                             T* cAo, T* cBo, const Item<T>& it) {
+  const Soft<T>& sp = it.sp;
+  T* __restrict o = occ;
+  T* __restrict Sc = PATH1 ? S[1] : S[0];
+  T* __restrict Sa = S[2];
+  T* __restrict Sr = S[3];
+  T* __restrict Sia = S[4];
+  T* __restrict Sir = S[5];
+  T* __restrict Sns = S[6];
+  T* __restrict cA_ = cAo;
+  T* __restrict cB_ = cBo;
+#pragma GCC ivdep
+  for (int j = j0; j < j1; ++j) {
+    const int ja = CLAMP ? clampi((int64_t)j + dx, W) : j + dx;
+    const int jb = CLAMP ? clampi((int64_t)j - dx, W) : j - dx;
+    const T dA = zc[j] - zA[ja], dB = zc[j] - zB[jb];
+    const T e1a = mn(eA1[j], it.b1), e2a = mn(eA2[j], it.b1);  // above b1: dropped
+    const T d1a = T(1) + e1a, d2a = T(1) + e2a;
+    const T Da = d1a * d2a;
+    const BTerm<T> b = b_term<T, REFL>(dB, REFL ? eB1[jb] : T(0), REFL ? eB2[jb] : T(0), it);
+    const T t = Da * b.Db;
+    const bool kept = t < sp.big * b.Nb;
+    const T v = kept ? b.Nb / t : T(0);
+    const T rt = T(1) / t;
+    const T ia_ = rt * b.Db, ib_ = rt * Da;  // 1 / Da and 1 / Db
+    // a dropped pair's terms may overflow (inf * 0): selected away
+    const T q1a = kept ? e1a * d2a * ia_ : T(0), q2a = kept ? e2a * d1a * ia_ : T(0);
+    const T q1b = kept ? b.n1b * ib_ : T(0), q2b = kept ? b.n2b * ib_ : T(0);
+    const T gA = v * (q1a * sp.ia - q2a * sp.ir), gB = v * (q1b * sp.ia - q2b * sp.ir);
+    const T cA = w * gA, cB = w * gB;
+    if (OCC) o[j] += w * v;
+    Sc[j] += cA + cB;
+    if (PATH1) Sns[j] += cA * uA[ja] + cB * uB[jb];
+    Sa[j] += w * (v * (q1a + q1b));
+    Sr[j] += w * (v * (q2a + q2b));
+    Sia[j] += w * (v * (q1a * (dA - sp.a) + q1b * (dB - sp.a)));
+    Sir[j] += w * (v * (q2a * (sp.r - dA) + q2b * (sp.r - dB)));
+    cA_[j] = cA, cB_[j] = cB;
+  }
+}
+
+template <class T, bool NORM, bool OCC, class Post>
+void grad_tile(const Call<T>& k, int r0, int r1, const Rows<T>& R, Post& post) {
+  const int W = k.W, H = k.H;
+  const Item<T>& it = k.it;
+  const int64_t tw = (int64_t)(r1 - r0) * W;
+  if (OCC) memset(R.occT, 0, sizeof(T) * tw);
+  memset(R.tS, 0, sizeof(T) * 7 * (int64_t)k.tile * W);
+  const T* u = NORM ? k.nh + 2 * k.HW : nullptr;
+  for (int s = 0; s < k.n_smp; ++s) {
+    const Sample& sm = k.smp[s];
+    const int dx = sm.dx, dy = sm.dy;
+    const T w = (T)sm.w;
+    const Cols c = interior(dx, W);
+    int u0, u1;
+    b_rows(r0, r1, dy, H, u0, u1);
+    for (int path = 0; path < (NORM ? 2 : 1); ++path) {
+      const T* src = path ? k.zn : k.zs;
+      reflect_exps(k, src, dx, dy, u0, u1, R);
+      for (int i = r0; i < r1; ++i) {
+        const int64_t rbr = (int64_t)i - dy;
+        const bool refl = rbr >= 0 && rbr < H;
+        const int64_t ra = clampi((int64_t)i + dy, H), rb = clampi(rbr, H);
+        const T* zc = src + (int64_t)i * W;
+        const T* zA = src + ra * W;
+        const T* zB = src + rb * W;
+        const T* eA1 = R.E1 + (int64_t)(i - u0) * W;
+        const T* eA2 = R.E2 + (int64_t)(i - u0) * W;
+        const T* eB1 = R.E1 + (rb - u0) * W;
+        const T* eB2 = R.E2 + (rb - u0) * W;
+        const T* uA = NORM ? u + ra * W : nullptr;
+        const T* uB = NORM ? u + rb * W : nullptr;
+        const int64_t off = (int64_t)(i - r0) * W;
+        T* occ = R.occT + off;
+        T* S[7];
+        for (int q = 0; q < 7; ++q) S[q] = R.tS + q * (int64_t)k.tile * W + off;
+#define HDAO_GC(P1)                                                                             \
+  grad_cols_r<T, P1, OCC, false, true>(0, c.lo, dx, W, w, zc, zA, zB, eA1, eA2, eB1, eB2, uA,  \
+                                       uB, occ, S, R.cAz, R.cBz, it);                           \
+  if (refl)                                                                                    \
+    grad_cols_r<T, P1, OCC, true, false>(c.lo, c.hi, dx, W, w, zc, zA, zB, eA1, eA2, eB1, eB2, \
+                                         uA, uB, occ, S, R.cAz, R.cBz, it);                     \
+  else                                                                                         \
+    grad_cols_r<T, P1, OCC, false, false>(c.lo, c.hi, dx, W, w, zc, zA, zB, eA1, eA2, eB1,     \
+                                          eB2, uA, uB, occ, S, R.cAz, R.cBz, it);               \
+  grad_cols_r<T, P1, OCC, false, true>(c.hi, W, dx, W, w, zc, zA, zB, eA1, eA2, eB1, eB2, uA,  \
+                                       uB, occ, S, R.cAz, R.cBz, it);
+        if (path) {
+          HDAO_GC(true)
+        } else {
+          HDAO_GC(false)
+        }
+#undef HDAO_GC
+        post(path, sm, i, ra, rb, c, R.cAz, R.cBz);
+      }
+    }
+  }
+}
+
+// The derivative sums of rows [r0, r1) into the tile arrays (tS, tTk), and (OCC) the value
+// into occT: reflected when the temperature allows, else row by row (`grad_row`).
+template <class T, bool NORM, bool OCC, class Post>
+void grad_any(const Call<T>& k, int r0, int r1, const Rows<T>& R, Post& post) {
+  if (k.it.reflect) {
+    grad_tile<T, NORM, OCC>(k, r0, r1, R, post);
+    return;
+  }
+  if (OCC) occ_tile(k, r0, r1, R);
+  for (int i = r0; i < r1; ++i) {
+    Rows<T> Ri = R;  // the row's slice of the tile arrays
+    const int64_t off = (int64_t)(i - r0) * k.W, tw = (int64_t)k.tile * k.W;
+    T** f[] = {&Ri.Sc, &Ri.Scn, &Ri.Sa, &Ri.Sr, &Ri.Sia, &Ri.Sir, &Ri.Sns};
+    for (int q = 0; q < 7; ++q) *f[q] = R.tS + q * tw + off;
+    grad_row<T, NORM>(k, i, Ri, post);
   }
 }
 
@@ -754,7 +914,10 @@ template <class T> bool setup(Call<T>& k, Setup<T>& su, const hdao_config* c, in
     if (!su.planes) return false;
   }
   k.tk_rows = mx(tk_rows, 1);
-  k.row_stride = (int64_t)(kRowBufs + k.tk_rows + 4 * tile) * k.W;
+  k.smp_reach = 0;
+  for (int i = 0; i < k.n_smp; ++i) k.smp_reach = mx(k.smp_reach, mx(k.smp[i].dy, -k.smp[i].dy));
+  k.row_stride = (int64_t)(kRowBufs + k.tk_rows) * k.W +
+                 (int64_t)tile * k.W * (8 + k.tk_rows) + 2 * (int64_t)(tile + k.smp_reach) * k.W;
   su.scratch = malloc(sizeof(T) * (size_t)(k.row_stride * k.n_threads));
   su.part = (double*)calloc((size_t)(k.n_tiles * kParts), sizeof(double));
   if (!su.scratch || !su.part) return false;
@@ -808,48 +971,49 @@ int32_t forward(const hdao_config* c, int n_threads, int64_t batch, hdao_strides
 // ---------------------------------------------------------------------------------------------
 // JVP
 
+// Per sample, path and row: Tk -= the sample texels' coefficients times their tangents (z's
+// on path 0, zn's spatial ones on path 1), into the tile's Tk arrays.
 template <class T> struct JvpPost {
   const Call<T>* k;
   const Rows<T>* R;
+  int r0;
   bool tz, tn;  // spatial tangents of z / of zn present
-  HDAO_INLINE void operator()(const Sample& sm, int64_t ra, int64_t rb, Cols c) {
+  HDAO_INLINE void operator()(int path, const Sample& sm, int i, int64_t ra, int64_t rb, Cols c,
+                              const T* cAp, const T* cBp) {
     const int W = k->W;
-    const int64_t HW = k->HW;
+    const int64_t HW = k->HW, tw = (int64_t)k->tile * W;
+    if (path == 0 ? !tz : !tn) return;
+    const T* base = path == 0 ? k->tz : k->dzn;
+    const T* __restrict cA = cAp;
+    const T* __restrict cB = cBp;
     for (int q = 0; q < k->kc; ++q) {
-      T* __restrict tk = R->Tk + (int64_t)q * W;
-      const T* __restrict cAz = R->cAz;
-      const T* __restrict cBz = R->cBz;
-      const T* __restrict cAn = R->cAn;
-      const T* __restrict cBn = R->cBn;
-      if (tz) {
-        const T* a = k->tz + q * HW + ra * W;
-        const T* b = k->tz + q * HW + rb * W;
+      T* __restrict tk = R->tTk + q * tw + (int64_t)(i - r0) * W;
+      const T* a = base + q * HW + ra * W;
+      const T* b = base + q * HW + rb * W;
+      if (path == 0) {
         // a sky sample's coefficient is 0 and its tangent is not used (it may be anything)
         for (int j = 0; j < c.lo; ++j) {
           const T ta = a[clampi((int64_t)j + sm.dx, W)], tb = b[clampi((int64_t)j - sm.dx, W)];
-          tk[j] -= (cAz[j] != T(0) ? cAz[j] * ta : T(0)) + (cBz[j] != T(0) ? cBz[j] * tb : T(0));
+          tk[j] -= (cA[j] != T(0) ? cA[j] * ta : T(0)) + (cB[j] != T(0) ? cB[j] * tb : T(0));
         }
 #pragma GCC ivdep
         for (int j = c.lo; j < c.hi; ++j) {
           const T ta = a[j + sm.dx], tb = b[j - sm.dx];
-          tk[j] -= (cAz[j] != T(0) ? cAz[j] * ta : T(0)) + (cBz[j] != T(0) ? cBz[j] * tb : T(0));
+          tk[j] -= (cA[j] != T(0) ? cA[j] * ta : T(0)) + (cB[j] != T(0) ? cB[j] * tb : T(0));
         }
         for (int j = c.hi; j < W; ++j) {
           const T ta = a[clampi((int64_t)j + sm.dx, W)], tb = b[clampi((int64_t)j - sm.dx, W)];
-          tk[j] -= (cAz[j] != T(0) ? cAz[j] * ta : T(0)) + (cBz[j] != T(0) ? cBz[j] * tb : T(0));
+          tk[j] -= (cA[j] != T(0) ? cA[j] * ta : T(0)) + (cB[j] != T(0) ? cB[j] * tb : T(0));
         }
-      }
-      if (tn) {
-        const T* a = k->dzn + q * HW + ra * W;
-        const T* b = k->dzn + q * HW + rb * W;
+      } else {
         for (int j = 0; j < c.lo; ++j)
-          tk[j] -= cAn[j] * a[clampi((int64_t)j + sm.dx, W)] +
-                   cBn[j] * b[clampi((int64_t)j - sm.dx, W)];
+          tk[j] -= cA[j] * a[clampi((int64_t)j + sm.dx, W)] +
+                   cB[j] * b[clampi((int64_t)j - sm.dx, W)];
 #pragma GCC ivdep
-        for (int j = c.lo; j < c.hi; ++j) tk[j] -= cAn[j] * a[j + sm.dx] + cBn[j] * b[j - sm.dx];
+        for (int j = c.lo; j < c.hi; ++j) tk[j] -= cA[j] * a[j + sm.dx] + cB[j] * b[j - sm.dx];
         for (int j = c.hi; j < W; ++j)
-          tk[j] -= cAn[j] * a[clampi((int64_t)j + sm.dx, W)] +
-                   cBn[j] * b[clampi((int64_t)j - sm.dx, W)];
+          tk[j] -= cA[j] * a[clampi((int64_t)j + sm.dx, W)] +
+                   cB[j] * b[clampi((int64_t)j - sm.dx, W)];
       }
     }
   }
@@ -882,21 +1046,24 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
   const int W = k.W;
   const int64_t HW = k.HW;
   const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
-  // The value as the forward computes it (the same bits); the derivative pass below
-  // recomputes it along the way, but only its coefficients are used.
-  occ_tile(k, r0, r1, R);
+  const int64_t tw = (int64_t)k.tile * W;
+  // The value with the same bits as the forward, and the derivative sums.
+  if (k.soft) {
+    JvpPost<T> post{&k, &R, r0, k.tz != nullptr, k.dzn != nullptr};
+    memset(R.tTk, 0, sizeof(T) * k.kc * tw);
+    if (k.normals) grad_any<T, true, true>(k, r0, r1, R, post);
+    else grad_any<T, false, true>(k, r0, r1, R, post);
+  } else {
+    occ_tile(k, r0, r1, R);
+  }
+  const T* Sc = R.tS;
+  const T *Scn = Sc + tw, *Sa = Sc + 2 * tw, *Sr = Sc + 3 * tw, *Sia = Sc + 4 * tw;
+  const T *Sir = Sc + 5 * tw, *Sns = Sc + 6 * tw;
   for (int i = r0; i < r1; ++i) {
-    if (k.soft) {
-      JvpPost<T> post{&k, &R, k.tz != nullptr, k.dzn != nullptr};
-      for (int q = 0; q < k.kc; ++q) memset(R.Tk + (int64_t)q * W, 0, sizeof(T) * W);
-      if (k.normals) grad_row<T, true>(k, i, R, post);
-      else grad_row<T, false>(k, i, R, post);
-    }
-    const int64_t o = (int64_t)i * W;
-    const T* occr = R.occT + (int64_t)(i - r0) * W;
+    const int64_t o = (int64_t)i * W, ot = (int64_t)(i - r0) * W;
     for (int j = 0; j < W; ++j) {
-      const int64_t p = o + j;
-      const T occ = occr[j];
+      const int64_t p = o + j, pt = ot + j;
+      const T occ = R.occT[pt];
       Gate<T> g;
       T occt = occ;
       if (k.normals) {
@@ -915,14 +1082,14 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
           const T da = tp[HDAO_ACCEPT], dr = tp[HDAO_REJECT];
           const T dia = it.dia_dm * (it.dm_da * da + it.dm_dr * dr);
           const T dir = it.dir_dr * dr;
-          docc = R.Tk[(int64_t)q * W + j];
-          if (k.tz && keep) docc += R.Sc[j] * k.tz[q * HW + p];
-          docc += (-it.sp.ia * R.Sa[j]) * da + (it.sp.ir * R.Sr[j]) * dr + R.Sia[j] * dia +
-                  R.Sir[j] * dir;
+          docc = R.tTk[q * tw + pt];
+          if (k.tz && keep) docc += Sc[pt] * k.tz[q * HW + p];
+          docc += (-it.sp.ia * Sa[pt]) * da + (it.sp.ir * Sr[pt]) * dr + Sia[pt] * dia +
+                  Sir[pt] * dir;
           if (k.normals) {
             T dznc = k.nh[2 * HW + p] * dns;
             if (k.dzn) dznc += k.dzn[q * HW + p];
-            docc += R.Scn[j] * dznc - R.Sns[j] * dns;
+            docc += Scn[pt] * dznc - Sns[pt] * dns;
           }
         }
         T docct = docc;
@@ -1031,13 +1198,17 @@ template <class T> void vjp_fwd_task(void* ctx, int64_t t, int slot) {
   k.part[t * kParts + P_I] = a_i;
 }
 
+// Per sample, path and row: the sample texels' coefficients times cpx, scattered into the
+// gradient of z (path 0) or of zn (path 1). Clamped columns in order (several land on one
+// texel); the interior vectorised (distinct texels).
 template <class T> struct VjpPost {
   const Call<T>* k;
-  const Rows<T>* R;
-  T* cz;  // row buffer: cpx of this row
-  HDAO_INLINE void operator()(const Sample& sm, int64_t ra, int64_t rb, Cols c) {
+  HDAO_INLINE void operator()(int path, const Sample& sm, int i, int64_t ra, int64_t rb, Cols c,
+                              const T* cAp, const T* cBp) {
     const int W = k->W;
-    const T* __restrict cp = cz;
+    T* g = path == 0 ? k->gz : (k->normals ? k->gzn : nullptr);
+    if (!g) return;
+    const T* __restrict cp = k->cpx + (int64_t)i * W;
     auto scatter = [&](T* row, const T* coef, int dx) {
       T* __restrict out = row;
       const T* __restrict cf = coef;
@@ -1046,14 +1217,8 @@ template <class T> struct VjpPost {
       for (int j = c.lo; j < c.hi; ++j) out[j + dx] -= cp[j] * cf[j];
       for (int j = c.hi; j < W; ++j) out[clampi((int64_t)j + dx, W)] -= cp[j] * cf[j];
     };
-    if (k->gz) {
-      scatter(k->gz + ra * W, R->cAz, sm.dx);
-      scatter(k->gz + rb * W, R->cBz, -sm.dx);
-    }
-    if (k->gzn && k->normals) {
-      scatter(k->gzn + ra * W, R->cAn, sm.dx);
-      scatter(k->gzn + rb * W, R->cBn, -sm.dx);
-    }
+    scatter(g + ra * W, cAp, sm.dx);
+    scatter(g + rb * W, cBp, -sm.dx);
   }
 };
 
@@ -1064,32 +1229,37 @@ template <class T> void vjp_bwd_task(void* ctx, int64_t tt, int slot) {
   const int64_t t = k.phase < 0 ? tt : 2 * tt + k.phase;
   if (t >= k.n_tiles) return;
   const Rows<T> R = rows_of(k, slot);
-  const Item<T>& it = k.it;
   const int W = k.W;
   const int64_t HW = k.HW;
   const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
   double acc[kParts] = {0, 0, 0, 0, 0, 0, 0, 0};
-  T* cz = R.G;  // row buffer for this row's cpx
-  for (int i = r0; i < r1; ++i) {
-    const int64_t o = (int64_t)i * W;
-    memcpy(cz, k.cpx + o, sizeof(T) * W);
-    if (k.soft) {
-      VjpPost<T> post{&k, &R, cz};
-      if (k.normals) grad_row<T, true>(k, i, R, post);
-      else grad_row<T, false>(k, i, R, post);
+  if (k.soft) {
+    VjpPost<T> post{&k};
+    if (k.normals) grad_any<T, true, false>(k, r0, r1, R, post);
+    else grad_any<T, false, false>(k, r0, r1, R, post);
+    const int64_t tw = (int64_t)k.tile * W;
+    const T* Sc = R.tS;
+    const T *Scn = Sc + tw, *Sa = Sc + 2 * tw, *Sr = Sc + 3 * tw, *Sia = Sc + 4 * tw;
+    const T *Sir = Sc + 5 * tw, *Sns = Sc + 6 * tw;
+    for (int i = r0; i < r1; ++i) {
+      const int64_t o = (int64_t)i * W, ot = (int64_t)(i - r0) * W;
       for (int j = 0; j < W; ++j) {
-        const T cp = cz[j];
-        if (k.gz) k.gz[o + j] += cp * R.Sc[j];
-        acc[P_A] += (double)(cp * R.Sa[j]);
-        acc[P_R] += (double)(cp * R.Sr[j]);
-        acc[P_IA] += (double)(cp * R.Sia[j]);
-        acc[P_IR] += (double)(cp * R.Sir[j]);
+        const int64_t pt = ot + j;
+        const T cp = k.cpx[o + j];
+        if (k.gz) k.gz[o + j] += cp * Sc[pt];
+        acc[P_A] += (double)(cp * Sa[pt]);
+        acc[P_R] += (double)(cp * Sr[pt]);
+        acc[P_IA] += (double)(cp * Sia[pt]);
+        acc[P_IR] += (double)(cp * Sir[pt]);
         if (k.normals) {
-          if (k.gzn) k.gzn[o + j] += cp * R.Scn[j];
-          acc[P_NS] += (double)(cp * (R.Scn[j] * k.nh[2 * HW + o + j] - R.Sns[j]));
+          if (k.gzn) k.gzn[o + j] += cp * Scn[pt];
+          acc[P_NS] += (double)(cp * (Scn[pt] * k.nh[2 * HW + o + j] - Sns[pt]));
         }
       }
     }
+  }
+  for (int i = r0; i < r1; ++i) {
+    const int64_t o = (int64_t)i * W;
     if (k.normals) {
       for (int j = 0; j < W; ++j) {
         const T gg = k.gG[o + j];
