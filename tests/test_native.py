@@ -21,6 +21,7 @@ except ImportError:  # run from the repository root with tests/ not on sys.path
     from tests.helpers import scenes
 
 from hdao_diff import _native as nat
+from hdao_diff._errors import ShapeError
 from hdao_diff._pattern import check_kernel_scale, recipe
 
 # torch's own JVP decompositions still call the deprecated torch.jit.script.
@@ -337,7 +338,7 @@ def test_exp_accuracy(dtype, ulps):
 
 
 def test_bad_inputs():
-    from hdao_diff._errors import DTypeError, ParameterError, ShapeError
+    from hdao_diff._errors import DTypeError, ParameterError
 
     z, n, m = _grad_scene()
     h, w = z.shape
@@ -361,3 +362,27 @@ def test_bad_inputs():
         nat.forward(cm, z[None], p, mask=m[None].astype(np.float64))
     with pytest.raises(ShapeError, match="h, w"):
         nat.config(recipe(2, (1.0, 1.0)), 0, w)
+
+
+@pytest.mark.parametrize("normals", [True, False], ids=["normals", "plain"])
+def test_vjp_from_the_forward_residual(normals):
+    """The forward's residual saves the VJP its forward pass; the results keep their bits."""
+    z, n, m = _big_inputs(h=40, w=23)
+    h, w = z.shape
+    cfg = nat.config(recipe(3, (1.0, 1.0)), h, w, normals=normals, mask=True, soft=True,
+                     n_threads=3)
+    p = np.stack([nat.params_vector(*PARAMS, t) for t in (0.1, 0.3)])
+    zb = np.stack([z, z[::-1]])
+    nb = np.stack([n, n[:, ::-1]]) if normals else None
+    mb = np.stack([m, m])
+    g = np.random.default_rng(4).standard_normal((2, h, w))
+    ao, res = nat.forward(cfg, zb, p, nb, mb, residual=True)
+    assert np.array_equal(ao, nat.forward(cfg, zb, p, nb, mb))
+    want = nat.vjp(cfg, zb, p, g, nb, mb)
+    got = nat.vjp(cfg, zb, p, g, nb, mb, res=res)
+    for a, b in zip(got, want, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert np.array_equal(a, b)
+    with pytest.raises(ShapeError, match="res"):
+        nat.vjp(cfg, zb, p, g, nb, mb, res=res[:, :1])

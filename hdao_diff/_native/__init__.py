@@ -10,7 +10,7 @@ library is absent, `available()` is False and `unavailable_reason()` says why.
 that pass framework tensors' data pointers. The functions below take NumPy arrays:
 
     cfg = config(recipe, normals=..., mask=..., soft=..., n_threads=0)
-    ao = forward(cfg, z, params, normals=None, mask=None)
+    ao = forward(cfg, z, params, normals=None, mask=None)  (residual=True: also res for vjp)
     ao, t_ao = jvp(cfg, z, params, t_z=None, t_normals=None, t_params=None, ...)
     g_z, g_normals, g_params = vjp(cfg, z, params, g, normals=None, mask=None, need_z=True, ...)
 
@@ -89,6 +89,10 @@ def _prototypes(lib: ctypes.CDLL) -> None:
         f.argtypes = [cfg, _I64, Strides, _P, _P, _P, _P, _I32, Strides, _P, _P, _P, _P, _P]
         f = getattr(lib, f"hdao_vjp_{t}")
         f.restype, f.argtypes = _I32, [cfg, _I64, Strides, _P, _P, _P, _P, _P, _P, _P, _P]
+        f = getattr(lib, f"hdao_forward_res_{t}")
+        f.restype, f.argtypes = _I32, [cfg, _I64, Strides, _P, _P, _P, _P, _P, _P]
+        f = getattr(lib, f"hdao_vjp_res_{t}")
+        f.restype, f.argtypes = _I32, [cfg, _I64, Strides, _P, _P, _P, _P, _P, _P, _P, _P, _P]
         f = getattr(lib, f"hdao_exp_{t}")
         f.restype, f.argtypes = None, [_P, _P, _I64]
     lib.hdao_config = Config
@@ -260,11 +264,17 @@ def _suffix(dt) -> str:
     return "f64" if dt == np.float64 else "f32"
 
 
-def forward(cfg: NativeConfig, z, params, normals=None, mask=None) -> np.ndarray:
-    """AO (B, H, W) of prepared camera Z (B, H, W) (+inf sky)."""
+def forward(cfg: NativeConfig, z, params, normals=None, mask=None, residual: bool = False):
+    """AO (B, H, W) of prepared camera Z (B, H, W) (+inf sky); with residual=True also the
+    residual (B, 2, H, W) that `vjp` can reuse (res=) instead of recomputing the forward."""
     lib = load()
     dt, b, (z, n, m, p), s = _operands(cfg, z, params, normals, mask)
     ao = np.empty((b, cfg.h, cfg.w), dtype=dt)
+    if residual:
+        res = np.empty((b, 2, cfg.h, cfg.w), dtype=dt)
+        _check(lib, getattr(lib, f"hdao_forward_res_{_suffix(dt)}")(
+            cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(ao), _ptr(res)))
+        return ao, res
     _check(lib, getattr(lib, f"hdao_forward_{_suffix(dt)}")(
         cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(ao)))
     return ao
@@ -297,9 +307,10 @@ def jvp(cfg: NativeConfig, z, params, t_z=None, t_normals=None, t_params=None, n
 
 
 def vjp(cfg: NativeConfig, z, params, g, normals=None, mask=None, need_z: bool = True,
-        need_normals: bool = True, need_params: bool = True):
+        need_normals: bool = True, need_params: bool = True, res=None):
     """(g_z (B, H, W), g_normals (B, 3, H, W), g_params (B, 6)) for the cotangent g (B, H, W);
-    None for an output not needed (g_normals None without normals)."""
+    None for an output not needed (g_normals None without normals). res: the forward's
+    residual for the same inputs (`forward(..., residual=True)`), or None to recompute it."""
     lib = load()
     dt, b, (z, n, m, p), s = _operands(cfg, z, params, normals, mask)
     h, w = cfg.h, cfg.w
@@ -309,6 +320,16 @@ def vjp(cfg: NativeConfig, z, params, g, normals=None, mask=None, need_z: bool =
     gz = np.empty((b, h, w), dtype=dt) if need_z else None
     gn = np.empty((b, 3, h, w), dtype=dt) if need_normals and normals is not None else None
     gp = np.empty((b, NPARAM), dtype=dt) if need_params else None
+    if res is not None:
+        res = np.asarray(res)
+        if res.dtype != dt or res.shape != (b, 2, h, w):
+            raise ShapeError(f"res: expected {np.dtype(dt).name} (B, 2, H, W) = {(b, 2, h, w)}, "
+                             f"got {res.dtype} {res.shape}")
+        res = np.ascontiguousarray(res)
+        _check(lib, getattr(lib, f"hdao_vjp_res_{_suffix(dt)}")(
+            cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(res), _ptr(g), _ptr(gz),
+            _ptr(gn), _ptr(gp)))
+        return gz, gn, gp
     _check(lib, getattr(lib, f"hdao_vjp_{_suffix(dt)}")(
         cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(g), _ptr(gz), _ptr(gn),
         _ptr(gp)))

@@ -97,7 +97,8 @@ int32_t hdao_forward_f32(const hdao_config* c, int64_t batch, hdao_strides s, co
                          float* ao) {
   if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
   if (!ao) return fail("ao: NULL");
-  return status(kernels().forward_f32(c, threads(c), batch, s, z, normals, mask, params, ao));
+  return status(
+      kernels().forward_f32(c, threads(c), batch, s, z, normals, mask, params, ao, nullptr));
 }
 
 int32_t hdao_forward_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
@@ -105,7 +106,8 @@ int32_t hdao_forward_f64(const hdao_config* c, int64_t batch, hdao_strides s, co
                          double* ao) {
   if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
   if (!ao) return fail("ao: NULL");
-  return status(kernels().forward_f64(c, threads(c), batch, s, z, normals, mask, params, ao));
+  return status(
+      kernels().forward_f64(c, threads(c), batch, s, z, normals, mask, params, ao, nullptr));
 }
 
 static int32_t check_jvp(int32_t k, const hdao_strides& ts, const void* t_params,
@@ -143,8 +145,8 @@ int32_t hdao_vjp_f32(const hdao_config* c, int64_t batch, hdao_strides s, const 
                      const float* g, float* g_z, float* g_normals, float* g_params) {
   if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
   if (!g) return fail("g: NULL");
-  return status(kernels().vjp_f32(c, threads(c), batch, s, z, normals, mask, params, g, g_z,
-                                  g_normals, g_params));
+  return status(kernels().vjp_f32(c, threads(c), batch, s, z, normals, mask, params, nullptr, g,
+                                  g_z, g_normals, g_params));
 }
 
 int32_t hdao_vjp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
@@ -152,7 +154,43 @@ int32_t hdao_vjp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const 
                      const double* g, double* g_z, double* g_normals, double* g_params) {
   if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
   if (!g) return fail("g: NULL");
-  return status(kernels().vjp_f64(c, threads(c), batch, s, z, normals, mask, params, g, g_z,
+  return status(kernels().vjp_f64(c, threads(c), batch, s, z, normals, mask, params, nullptr, g,
+                                  g_z, g_normals, g_params));
+}
+
+int32_t hdao_forward_res_f32(const hdao_config* c, int64_t batch, hdao_strides s,
+                             const float* z, const float* normals, const uint8_t* mask,
+                             const float* params, float* ao, float* res) {
+  if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
+  if (!ao || !res) return fail("ao, res: NULL");
+  return status(kernels().forward_f32(c, threads(c), batch, s, z, normals, mask, params, ao, res));
+}
+
+int32_t hdao_forward_res_f64(const hdao_config* c, int64_t batch, hdao_strides s,
+                             const double* z, const double* normals, const uint8_t* mask,
+                             const double* params, double* ao, double* res) {
+  if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
+  if (!ao || !res) return fail("ao, res: NULL");
+  return status(kernels().forward_f64(c, threads(c), batch, s, z, normals, mask, params, ao, res));
+}
+
+int32_t hdao_vjp_res_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
+                         const float* normals, const uint8_t* mask, const float* params,
+                         const float* res, const float* g, float* g_z, float* g_normals,
+                         float* g_params) {
+  if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
+  if (!g || !res) return fail("g, res: NULL");
+  return status(kernels().vjp_f32(c, threads(c), batch, s, z, normals, mask, params, res, g, g_z,
+                                  g_normals, g_params));
+}
+
+int32_t hdao_vjp_res_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
+                         const double* normals, const uint8_t* mask, const double* params,
+                         const double* res, const double* g, double* g_z, double* g_normals,
+                         double* g_params) {
+  if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
+  if (!g || !res) return fail("g, res: NULL");
+  return status(kernels().vjp_f64(c, threads(c), batch, s, z, normals, mask, params, res, g, g_z,
                                   g_normals, g_params));
 }
 

@@ -28,9 +28,9 @@ enum Status : int32_t {
 struct Kernels {
   const char* name;
   int32_t (*forward_f32)(const hdao_config*, int, int64_t, hdao_strides, const float*,
-                         const float*, const uint8_t*, const float*, float*);
+                         const float*, const uint8_t*, const float*, float*, float*);
   int32_t (*forward_f64)(const hdao_config*, int, int64_t, hdao_strides, const double*,
-                         const double*, const uint8_t*, const double*, double*);
+                         const double*, const uint8_t*, const double*, double*, double*);
   int32_t (*jvp_f32)(const hdao_config*, int, int64_t, hdao_strides, const float*, const float*,
                      const uint8_t*, const float*, int32_t, hdao_strides, const float*,
                      const float*, const float*, float*, float*);
@@ -38,10 +38,11 @@ struct Kernels {
                      const double*, const uint8_t*, const double*, int32_t, hdao_strides,
                      const double*, const double*, const double*, double*, double*);
   int32_t (*vjp_f32)(const hdao_config*, int, int64_t, hdao_strides, const float*, const float*,
-                     const uint8_t*, const float*, const float*, float*, float*, float*);
+                     const uint8_t*, const float*, const float*, const float*, float*, float*,
+                     float*);
   int32_t (*vjp_f64)(const hdao_config*, int, int64_t, hdao_strides, const double*,
-                     const double*, const uint8_t*, const double*, const double*, double*,
-                     double*, double*);
+                     const double*, const uint8_t*, const double*, const double*,
+                     const double*, double*, double*, double*);
   void (*exp_f32)(const float*, float*, int64_t);
   void (*exp_f64)(const double*, double*, int64_t);
 };

@@ -9,8 +9,9 @@
 // Parameters per batch item: HDAO_NPARAM values in this order (the Python PARAM_NAMES order,
 // then the temperature, ignored in hard mode).
 //
-// Additions to the first version: hdao_exp_f32/_f64 (the kernel's exp, for tests and for the
-// benchmark's bound). Derivatives follow autodiff of _kernel.py: in hard mode the valley tests
+// Additions to the first version: hdao_forward_res / hdao_vjp_res (the forward saves a
+// residual the VJP reuses instead of recomputing the forward: reverse mode at about a third
+// less); hdao_exp_f32/_f64 (the kernel's exp, for tests and for the benchmark's bound). Derivatives follow autodiff of _kernel.py: in hard mode the valley tests
 // have none, but intensity and (with normals) the normals through the gate's |dot| terms do.
 // Errors: every entry point returns nonzero with hdao_last_error() set, never a silent NaN.
 #pragma once
@@ -81,6 +82,24 @@ int32_t hdao_vjp_f32(const hdao_config* c, int64_t batch, hdao_strides s, const 
 int32_t hdao_vjp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
                      const double* normals, const uint8_t* mask, const double* params,
                      const double* g, double* g_z, double* g_normals, double* g_params);
+
+// The forward, also writing res (B, 2, H, W), dense: per pixel the occlusion sum and the normal
+// gate (1 without normals). hdao_vjp_res takes that residual (from the same inputs) and skips
+// recomputing the forward; its results have the same bits as hdao_vjp's.
+int32_t hdao_forward_res_f32(const hdao_config* c, int64_t batch, hdao_strides s,
+                             const float* z, const float* normals, const uint8_t* mask,
+                             const float* params, float* ao, float* res);
+int32_t hdao_forward_res_f64(const hdao_config* c, int64_t batch, hdao_strides s,
+                             const double* z, const double* normals, const uint8_t* mask,
+                             const double* params, double* ao, double* res);
+int32_t hdao_vjp_res_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
+                         const float* normals, const uint8_t* mask, const float* params,
+                         const float* res, const float* g, float* g_z, float* g_normals,
+                         float* g_params);
+int32_t hdao_vjp_res_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
+                         const double* normals, const uint8_t* mask, const double* params,
+                         const double* res, const double* g, double* g_z, double* g_normals,
+                         double* g_params);
 
 // The kernel's vectorised exp over n values (single-threaded; arguments within +-80 in float,
 // +-700 in double). For tests of its accuracy and the benchmark's bound.

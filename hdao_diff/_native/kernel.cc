@@ -237,6 +237,8 @@ template <class T> struct Call {
   const T* tp;  // (kc, NPARAM)
   T* ao;
   T* tao;  // (kc, H, W)
+  T* res;  // forward: the residual (2, H, W) for the VJP (occlusion sum, gate), or null
+  const T* res_in;  // VJP: that residual, or null (recompute the forward)
   // VJP
   const T* g;
   T* gz;
@@ -859,7 +861,9 @@ template <class T> void forward_task(void* ctx, int64_t t, int slot) {
     const T* occr = R.occT + (int64_t)(i - r0) * k.W;
     for (int j = 0; j < k.W; ++j) {
       T occ = occr[j];
-      if (k.normals) occ = occ * gate_at(k, i, j).G;
+      const T G = k.normals ? gate_at(k, i, j).G : T(1);
+      if (k.res) k.res[o + j] = occ, k.res[k.HW + o + j] = G;
+      if (k.normals) occ = occ * G;
       const T x = occ * k.it.q;
       const T ao = T(1) - mn(mx(x, T(0)), T(1));
       k.ao[o + j] = keep_at(k, o + j) ? ao : T(1);
@@ -949,7 +953,7 @@ int forward_tile(const hdao_config* c) { return c->soft ? 32 : kTileRows; }
 
 template <class T>
 int32_t forward(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, const T* z,
-                const T* n, const uint8_t* m, const T* p, T* ao) {
+                const T* n, const uint8_t* m, const T* p, T* ao, T* res) {
   Call<T> k;
   Setup<T> su;
   if (!setup(k, su, c, n_threads, c->has_normals ? 5 : 1, 1, forward_tile(c)))
@@ -961,6 +965,7 @@ int32_t forward(const hdao_config* c, int n_threads, int64_t batch, hdao_strides
     const int32_t st = set_item(k, b, s, z, n, m, p);
     if (st) return st;
     k.ao = ao + b * k.HW;
+    k.res = res ? res + b * 2 * k.HW : nullptr;
     k.phase = (b == 0 || s.normals != 0) ? 0 : 1;  // unit normals shared across the batch
     parallel_for(k.n_threads, k.n_tiles, prep_task<T>, &k);
     parallel_for(k.n_threads, k.n_tiles, forward_task<T>, &k);
@@ -1177,14 +1182,14 @@ template <class T> void vjp_fwd_task(void* ctx, int64_t t, int slot) {
   const Item<T>& it = k.it;
   const int r0 = (int)(t * k.tile), r1 = (int)mn<int64_t>((t + 1) * k.tile, k.H);
   double a_i = 0.0;
-  occ_tile(k, r0, r1, R);
+  if (!k.res_in) occ_tile(k, r0, r1, R);
   for (int i = r0; i < r1; ++i) {
     const int64_t o = (int64_t)i * k.W;
-    const T* occr = R.occT + (int64_t)(i - r0) * k.W;
+    const T* occr = k.res_in ? k.res_in + o : R.occT + (int64_t)(i - r0) * k.W;
     for (int j = 0; j < k.W; ++j) {
       const int64_t p = o + j;
       const T occ = occr[j];
-      const T G = k.normals ? gate_at(k, i, j).G : T(1);
+      const T G = k.normals ? (k.res_in ? k.res_in[k.HW + p] : gate_at(k, i, j).G) : T(1);
       const T occt = k.normals ? occ * G : occ;
       const T x = occt * it.q;
       const bool pass = keep_at(k, p) && x >= T(0) && x <= T(1);
@@ -1308,7 +1313,8 @@ template <class T> void vjp_fin_task(void* ctx, int64_t t, int) {
 
 template <class T>
 int32_t vjp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, const T* z,
-            const T* n, const uint8_t* m, const T* p, const T* g, T* g_z, T* g_n, T* g_p) {
+            const T* n, const uint8_t* m, const T* p, const T* res, const T* g, T* g_z, T* g_n,
+            T* g_p) {
   Call<T> k;
   Setup<T> su;
   const bool normals = c->has_normals != 0;
@@ -1334,6 +1340,7 @@ int32_t vjp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, 
     if (st) return st;
     const Item<T>& it = k.it;
     k.g = g + b * k.HW;
+    k.res_in = res ? res + b * 2 * k.HW : nullptr;
     k.gz = g_z ? g_z + b * k.HW : nullptr;
     k.gn = need_n ? g_n + b * 3 * k.HW : nullptr;
     k.phase = (b == 0 || s.normals != 0) ? 0 : 1;
@@ -1380,12 +1387,13 @@ template <class T> void exp_array(const T* x, T* y, int64_t n) {
 }
 
 int32_t forward_f32(const hdao_config* c, int nt, int64_t b, hdao_strides s, const float* z,
-                    const float* n, const uint8_t* m, const float* p, float* ao) {
-  return forward<float>(c, nt, b, s, z, n, m, p, ao);
+                    const float* n, const uint8_t* m, const float* p, float* ao, float* res) {
+  return forward<float>(c, nt, b, s, z, n, m, p, ao, res);
 }
 int32_t forward_f64(const hdao_config* c, int nt, int64_t b, hdao_strides s, const double* z,
-                    const double* n, const uint8_t* m, const double* p, double* ao) {
-  return forward<double>(c, nt, b, s, z, n, m, p, ao);
+                    const double* n, const uint8_t* m, const double* p, double* ao,
+                    double* res) {
+  return forward<double>(c, nt, b, s, z, n, m, p, ao, res);
 }
 int32_t jvp_f32(const hdao_config* c, int nt, int64_t b, hdao_strides s, const float* z,
                 const float* n, const uint8_t* m, const float* p, int32_t k, hdao_strides ts,
@@ -1398,14 +1406,14 @@ int32_t jvp_f64(const hdao_config* c, int nt, int64_t b, hdao_strides s, const d
   return jvp<double>(c, nt, b, s, z, n, m, p, k, ts, tz, tn, tp, ao, tao);
 }
 int32_t vjp_f32(const hdao_config* c, int nt, int64_t b, hdao_strides s, const float* z,
-                const float* n, const uint8_t* m, const float* p, const float* g, float* gz,
-                float* gn, float* gp) {
-  return vjp<float>(c, nt, b, s, z, n, m, p, g, gz, gn, gp);
+                const float* n, const uint8_t* m, const float* p, const float* res,
+                const float* g, float* gz, float* gn, float* gp) {
+  return vjp<float>(c, nt, b, s, z, n, m, p, res, g, gz, gn, gp);
 }
 int32_t vjp_f64(const hdao_config* c, int nt, int64_t b, hdao_strides s, const double* z,
-                const double* n, const uint8_t* m, const double* p, const double* g, double* gz,
-                double* gn, double* gp) {
-  return vjp<double>(c, nt, b, s, z, n, m, p, g, gz, gn, gp);
+                const double* n, const uint8_t* m, const double* p, const double* res,
+                const double* g, double* gz, double* gn, double* gp) {
+  return vjp<double>(c, nt, b, s, z, n, m, p, res, g, gz, gn, gp);
 }
 void exp_f32(const float* x, float* y, int64_t n) { exp_array<float>(x, y, n); }
 void exp_f64(const double* x, double* y, int64_t n) { exp_array<double>(x, y, n); }
