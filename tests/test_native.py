@@ -386,3 +386,25 @@ def test_vjp_from_the_forward_residual(normals):
             assert np.array_equal(a, b)
     with pytest.raises(ShapeError, match="res"):
         nat.vjp(cfg, zb, p, g, nb, mb, res=res[:, :1])
+
+
+def test_jvp_tangent_chunks():
+    """Many tangents run in chunks (spatial ones) or in one pass (parameters only); each
+    tangent's result does not depend on which others share its call."""
+    z, n, m = _big_inputs(h=24, w=19)
+    h, w = z.shape
+    cfg = nat.config(recipe(2, (1.0, 1.0)), h, w, normals=True, mask=True, soft=True)
+    p = nat.params_vector(*PARAMS, 0.2)
+    rng = np.random.default_rng(8)
+    tz = rng.standard_normal((1, 9, h, w))
+    tn = rng.standard_normal((1, 9, 3, h, w))
+    tp = rng.standard_normal((1, 9, nat.NPARAM))
+    ao, all9 = nat.jvp(cfg, z[None], p, tz, tn, tp, n[None], m[None])
+    _, all9_p = nat.jvp(cfg, z[None], p, t_params=tp, normals=n[None], mask=m[None])
+    for lo, hi in ((0, 2), (2, 7), (7, 9)):
+        part = nat.jvp(cfg, z[None], p, tz[:, lo:hi], tn[:, lo:hi], tp[:, lo:hi], n[None],
+                       m[None])[1]
+        assert np.array_equal(part, all9[:, lo:hi])
+        part_p = nat.jvp(cfg, z[None], p, t_params=tp[:, lo:hi], normals=n[None], mask=m[None])
+        assert np.array_equal(part_p[1], all9_p[:, lo:hi])
+    assert np.array_equal(ao, nat.forward(cfg, z[None], p, n[None], m[None]))

@@ -1055,7 +1055,7 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
   // The value with the same bits as the forward, and the derivative sums.
   if (k.soft) {
     JvpPost<T> post{&k, &R, r0, k.tz != nullptr, k.dzn != nullptr};
-    memset(R.tTk, 0, sizeof(T) * k.kc * tw);
+    if (k.tz || k.dzn) memset(R.tTk, 0, sizeof(T) * k.kc * tw);
     if (k.normals) grad_any<T, true, true>(k, r0, r1, R, post);
     else grad_any<T, false, true>(k, r0, r1, R, post);
   } else {
@@ -1087,7 +1087,7 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
           const T da = tp[HDAO_ACCEPT], dr = tp[HDAO_REJECT];
           const T dia = it.dia_dm * (it.dm_da * da + it.dm_dr * dr);
           const T dir = it.dir_dr * dr;
-          docc = R.tTk[q * tw + pt];
+          docc = (k.tz || k.dzn) ? R.tTk[q * tw + pt] : T(0);
           if (k.tz && keep) docc += Sc[pt] * k.tz[q * HW + p];
           docc += (-it.sp.ia * Sa[pt]) * da + (it.sp.ir * Sr[pt]) * dr + Sia[pt] * dia +
                   Sir[pt] * dir;
@@ -1122,7 +1122,9 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
   }
 }
 
-constexpr int kMaxChunk = 16;  // tangents per pass: bounds the tangent planes' memory
+// Spatial tangents per pass: bounds the memory of their planes and tile sums. Parameter-only
+// tangents need neither and all run in one pass.
+constexpr int kMaxChunk = 4;
 
 template <class T>
 int32_t jvp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, const T* z,
@@ -1131,10 +1133,12 @@ int32_t jvp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, 
   Call<T> k;
   Setup<T> su;
   const bool normals = c->has_normals != 0;
-  const bool spatial = normals && (t_z || t_n);
-  const int kc = (int)mn<int64_t>(K, kMaxChunk);
+  const bool spatial = normals && (t_z || t_n);  // zn has spatial tangents
+  const bool sums = t_z || spatial;                // the per-pixel sample-tangent sums (Tk)
+  const int chunk = sums ? kMaxChunk : mx(K, 1);
+  const int kc = (int)mn<int64_t>(K, chunk);
   const int64_t planes = 1 + (normals ? 4 + (spatial ? kc : 0) : 0);
-  if (!setup(k, su, c, n_threads, planes, kc, forward_tile(c))) return kNoMemory;
+  if (!setup(k, su, c, n_threads, planes, sums ? kc : 1, forward_tile(c))) return kNoMemory;
   k.zs = (T*)su.planes;
   k.nh = normals ? k.zs + k.HW : nullptr;
   k.zn = normals ? k.zs + 4 * k.HW : nullptr;
@@ -1144,8 +1148,8 @@ int32_t jvp(const hdao_config* c, int n_threads, int64_t batch, hdao_strides s, 
     const int32_t st = set_item(k, b, s, z, n, m, p);
     if (st) return st;
     k.ao = ao ? ao + b * k.HW : nullptr;
-    for (int q0 = 0; q0 < (K > 0 ? K : 1); q0 += kMaxChunk) {
-      k.kc = (int)mn<int64_t>(K - q0, kMaxChunk);
+    for (int q0 = 0; q0 < (K > 0 ? K : 1); q0 += chunk) {
+      k.kc = (int)mn<int64_t>(K - q0, chunk);
       if (k.kc < 0) k.kc = 0;
       k.tz = t_z ? t_z + b * ts.z + (int64_t)q0 * k.HW : nullptr;
       k.tn = (t_n && normals) ? t_n + b * ts.normals + (int64_t)q0 * 3 * k.HW : nullptr;
