@@ -181,7 +181,6 @@ def _render_parser() -> argparse.ArgumentParser:
 
 def _render(args: argparse.Namespace) -> int:
     from . import groundtruth
-    from .report import save_preview
     from .scenes import get_scene
 
     resolution = args.resolution
@@ -201,6 +200,8 @@ def _render(args: argparse.Namespace) -> int:
         "scene": scene.name, "ray": args.ray, "renders": [run_record(g.meta) for g in gbs],
         "seconds_total": time.perf_counter() - t0,
     })
+    from .report import save_preview  # loads JAX and matplotlib: only once the renders are in
+
     for view, gb in enumerate(gbs):
         exr_path, _ = groundtruth.cache_paths(scene, view, args.out)
         png_path = os.path.splitext(exr_path)[0] + ".png"

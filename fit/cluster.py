@@ -71,6 +71,12 @@ def _probe(address: str) -> None:
         raise ClusterError(f"no Ray cluster answers at {address} ({reason})") from None
 
 
+def _is_loopback(address: str) -> bool:
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host = rest.rpartition(":")[0].strip("[]")
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
 def _assigned_cpus() -> int:
     import ray
 
@@ -138,8 +144,10 @@ class Engine:
                     yield index[ref], result
         finally:
             for ref in pending:
+                # not force=True: killing a worker whose reply is already on its way trips
+                # a consistency check in Ray's driver; a running task gets KeyboardInterrupt
                 with contextlib.suppress(Exception):
-                    ray.cancel(ref, force=True)
+                    ray.cancel(ref)
             bar.close()
 
 
@@ -154,6 +162,10 @@ def connect(address: str | None) -> Iterator[Engine | None]:
     address = parse_address(address)
     if address not in ("local", "auto"):
         _probe(address)
+        if _is_loopback(address):
+            # Ray swaps a loopback address for this machine's outward IP, where a cluster bound
+            # to 127.0.0.1 does not listen; this switch (read when ray loads) keeps loopback
+            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
     except ImportError:

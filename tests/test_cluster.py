@@ -1,0 +1,180 @@
+"""Renders and per-scene fits on a real two-node Ray cluster (one CPU each, bound to 127.0.0.1):
+the same bytes and values as in process, a killed worker retried, an interrupted driver's rerun
+reusing what finished, and an address where nothing listens failing fast."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import warnings
+
+import pytest
+
+# Ray swaps a loopback address for the machine's outward IP unless this is set before it loads;
+# the test cluster listens on 127.0.0.1 only (fit.cluster.connect sets it the same way)
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+ray = pytest.importorskip("ray")
+psutil = pytest.importorskip("psutil")
+
+from fit import cluster  # noqa: E402
+from fit.scenes import get_scene  # noqa: E402
+
+pytestmark = pytest.mark.xdist_group("ray")
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TASK_TITLE = "ray::_render_task"  # a worker's process title while it runs a render task
+
+
+@pytest.fixture(scope="module")
+def address():
+    """A head and one more node, one CPU each, on 127.0.0.1; stopped after the module."""
+    from ray.cluster_utils import Cluster
+
+    node = dict(num_cpus=1, node_ip_address="127.0.0.1", object_store_memory=80 * 2**20)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+        c = Cluster(initialize_head=True, connect=False,
+                    head_node_args={**node, "include_dashboard": False})
+        c.add_node(**node)
+        c.wait_for_nodes()
+    try:
+        yield c.address
+    finally:
+        c.shutdown()
+
+
+def _requests(scene, views, resolution=(32, 32), spp=16):
+    return [cluster.RenderRequest(scene, v, resolution, spp, None, 0) for v in range(views)]
+
+
+def _render_tasks() -> list[psutil.Process]:
+    out = []
+    for p in psutil.process_iter(["cmdline"]):
+        cmd = p.info["cmdline"] or []
+        if cmd and cmd[0].startswith(TASK_TITLE):
+            out.append(p)
+    return out
+
+
+def test_fit_on_the_cluster_equals_the_in_process_fit(address, tmp_path):
+    from fit.app import run_fit
+
+    kw = dict(resolution=(24, 24), spp=16, views=1, per_scene=True, kernel_scale=(1.0, 1.0),
+              grid=False, progress=False, echo=lambda *a: None)
+    scenes = ["crevices", "thin"]  # different effects: two fit groups, two tasks
+    here = run_fit(scenes, cache=str(tmp_path / "c1"), out=str(tmp_path / "o1"), **kw)
+    there = run_fit(scenes, cache=str(tmp_path / "c2"), out=str(tmp_path / "o2"), ray=address,
+                    **kw)
+    with cluster.connect(address):
+        nodes = {n["NodeID"] for n in ray.nodes()}
+    assert len(nodes) == 2
+    for a, b in zip(here, there, strict=True):
+        for g, h in zip(a["groundtruth"], b["groundtruth"], strict=True):
+            assert g["exr_sha256"] == h["exr_sha256"]
+            assert g["node"] == "local" and h["node"] in nodes
+        for name in ("reject_radius", "accept_radius", "intensity"):
+            assert b[name] == pytest.approx(a[name], rel=1e-6), name
+        assert b["mse_fitted"] == pytest.approx(a["mse_fitted"], rel=1e-6)
+    run = json.loads((tmp_path / "o2" / "thin" / "run.json").read_text())
+    assert [(r["scene"], r["view"], r["cached"]) for r in run["renders"]] == [("thin", 0, False)]
+    assert run["renders"][0]["node"] in nodes and run["renders"][0]["seconds"] > 0
+
+
+def test_a_killed_worker_is_retried_with_the_same_result(address, tmp_path):
+    scene = get_scene("crevices", views=1)
+    reqs = _requests(scene, 1, (64, 64), 256)
+    (ref,) = cluster.render_views(reqs, tmp_path / "here")
+    killed: list[int] = []
+    stop = threading.Event()
+
+    def kill_first_render():
+        while not stop.is_set() and not killed:
+            for p in _render_tasks():
+                p.kill()  # SIGKILL: the worker dies mid-task, as on a lost machine
+                killed.append(p.pid)
+                break
+            time.sleep(0.005)
+
+    with cluster.connect(address) as engine:
+        watcher = threading.Thread(target=kill_first_render, daemon=True)
+        watcher.start()
+        try:
+            (got,) = cluster.render_views(reqs, tmp_path / "there", engine=engine)
+        finally:
+            stop.set()
+            watcher.join()
+    assert killed, "the render task was never seen running"
+    assert got.meta["exr_sha256"] == ref.meta["exr_sha256"]
+    assert [p for p in os.listdir(tmp_path / "there") if ".tmp" in p] == []
+
+
+def test_an_interrupted_driver_reruns_only_what_had_not_finished(address, tmp_path):
+    out = tmp_path / "gt"
+    args = ["--scene", "crevices", "--views", "3", "--resolution", "128", "--spp", "1024",
+            "--out", str(out), "--no-progress", "--ray", address]
+    code = "import sys; from fit.cli import render_main; sys.exit(render_main(sys.argv[1:]))"
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 90
+    while not list(out.glob("crevices.view*.json")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for _ in range(30):  # Ctrl-C, again while it runs (a signal can land in a gc callback)
+        proc.send_signal(signal.SIGINT)
+        try:
+            _, err = proc.communicate(timeout=2)
+            break
+        except subprocess.TimeoutExpired:
+            pass
+    finished = sorted(p.name for p in out.glob("crevices.view*.json"))
+    assert proc.returncode == 130, err
+    assert 1 <= len(finished) < 3, finished
+    # Ctrl-C cancelled the render still in flight
+    deadline = time.monotonic() + 20
+    while _render_tasks() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _render_tasks() == []
+
+    from fit.cli import render_main
+
+    assert render_main(args) == 0
+    run = json.loads((out / "run.json").read_text())
+    cached = sorted(f"crevices.view{r['view']}.json" for r in run["renders"] if r["cached"])
+    assert cached == finished
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("form", ["{}", "ray://{}"])
+def test_nothing_listening_fails_fast_with_one_line(form, tmp_path, capsys):
+    from fit.cli import fit_main, render_main
+
+    addr = form.format(f"127.0.0.1:{_free_port()}")
+    for main in (render_main, fit_main):
+        t0 = time.monotonic()
+        rc = main(["--ray", addr, "--out", str(tmp_path / "o"), "--resolution", "8"])
+        assert time.monotonic() - t0 < 30
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 1 and len(err) == 1 and addr in err[0], err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_node_with_another_mitsuba_variant_fails_naming_it(address, tmp_path):
+    scene = get_scene("crevices", views=1)
+    with cluster.connect(address) as engine:
+        tasks = engine.run(cluster._render_task, [(_requests(scene, 1)[0], "scalar_spectral")],
+                           desc="variant", progress=False)
+        with pytest.raises(cluster.ClusterError) as info:
+            list(tasks)
+    text = str(info.value)
+    assert len(text.splitlines()) == 1 and "node " in text and "scalar_spectral" in text
