@@ -4,12 +4,15 @@ a 200-view 1920x1080 1024-spp library costs on 1, 8 and 64 nodes.
 ``python -m benchmarks.ray_scale`` measures, on real Ray clusters bound to 127.0.0.1
 (``ray.cluster_utils.Cluster``, every node one CPU):
 
-- the per-view cost: each of the N renders once in this process with Dr.Jit on one thread
-  (after a warm-up render, so no timed render pays Mitsuba's start-up);
 - the wall time of the N renders through ``fit.cluster.render_views`` on one node and on two
   (fresh cache folders: every render is a task); speed-up = one-node wall / two-node wall;
-  per-task overhead = one-node wall / N - per-view cost (scheduling, the worker's start-up and
-  Mitsuba import, shipping the EXR bytes, the driver's atomic write).
+- the per-view cost: the median of the render seconds the tasks record on the one-node cluster
+  (``render_seconds``: the render on one Dr.Jit thread, scene set-up included);
+- per-task overhead = one-node wall / N - mean recorded render seconds (scheduling, the
+  worker's start-up and Mitsuba import, shipping the EXR bytes, the driver's atomic write).
+
+For reference it also renders each view once in this process on one Dr.Jit thread (after a
+warm-up render). On a machine shared with other work every figure moves with the load.
 
 The library estimate scales the measured per-view cost by pixels x spp (the AO rays dominate a
 render, and their number is pixels x spp; the primary pass is a small part at high spp) and adds
@@ -22,6 +25,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -61,8 +65,9 @@ def per_view_seconds(reqs) -> list[float]:
     return out
 
 
-def cluster_wall(reqs, nodes: int) -> float:
-    """Wall seconds of every render as a task on ``nodes`` nodes of one CPU (fresh cache)."""
+def cluster_wall(reqs, nodes: int) -> tuple[float, list[float]]:
+    """Wall seconds of every render as a task on ``nodes`` nodes of one CPU (fresh cache), and
+    the render seconds each task recorded."""
     from ray.cluster_utils import Cluster
 
     from fit.cluster import connect, render_views
@@ -78,8 +83,8 @@ def cluster_wall(reqs, nodes: int) -> float:
     try:
         with connect(c.address) as engine, tempfile.TemporaryDirectory() as cache:
             t0 = time.perf_counter()
-            render_views(reqs, cache, engine=engine, progress=False)
-            return time.perf_counter() - t0
+            gbs = render_views(reqs, cache, engine=engine, progress=False)
+            return time.perf_counter() - t0, [float(g.meta["render_seconds"]) for g in gbs]
     finally:
         c.shutdown()
 
@@ -103,18 +108,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # keep 127.0.0.1 addresses
     reqs = requests(args.renders, args.resolution, args.spp)
     views = per_view_seconds(reqs)
-    view_s = sum(views) / len(views)
-    one = cluster_wall(reqs, 1)
-    two = cluster_wall(reqs, 2)
-    overhead = max(0.0, one / len(reqs) - view_s)
+    one, task_s = cluster_wall(reqs, 1)
+    two, _ = cluster_wall(reqs, 2)
+    view_s = statistics.median(task_s)
+    overhead = max(0.0, one / len(reqs) - statistics.mean(task_s))
     n, res, spp = len(reqs), args.resolution, args.spp
     print(f"{n} renders of crevices at {res}x{res}, {spp} spp; cpus on this machine: "
           f"{os.cpu_count()}")
     print("| run | wall s | s per render |")
     print("|---|---|---|")
-    print(f"| in process, 1 Dr.Jit thread | {sum(views):.2f} | {view_s:.3f} |")
+    print(f"| in process, 1 Dr.Jit thread | {sum(views):.2f} | {sum(views) / n:.3f} |")
     print(f"| Ray, 1 node x 1 CPU | {one:.2f} | {one / n:.3f} |")
     print(f"| Ray, 2 nodes x 1 CPU | {two:.2f} | {two / n:.3f} |")
+    print(f"render seconds recorded by the one-node tasks: median {view_s:.3f}, mean "
+          f"{statistics.mean(task_s):.3f}")
     print(f"speed-up 2 nodes vs 1: {one / two:.2f}x; per-task overhead {overhead:.3f} s")
     scale, per_view, rows = estimate(view_s, overhead, res * res, spp)
     w, h = LIBRARY["resolution"]
