@@ -910,8 +910,8 @@ template <class T> bool setup(Call<T>& k, Setup<T>& su, const hdao_config* c, in
       s.w = c->weights[4 * g + l];
     }
   k.smp = su.smp;
-  k.tile = tile;
-  k.n_tiles = (k.H + tile - 1) / tile;
+  k.tile = mx(mn(tile, k.H), 1);  // an image shorter than a tile is one tile
+  k.n_tiles = (k.H + k.tile - 1) / k.tile;
   k.n_threads = (int)mn<int64_t>(n_threads, k.n_tiles);
   if (n_planes > 0) {
     su.planes = malloc(sizeof(T) * (size_t)(n_planes * k.HW));
@@ -920,8 +920,8 @@ template <class T> bool setup(Call<T>& k, Setup<T>& su, const hdao_config* c, in
   k.tk_rows = mx(tk_rows, 1);
   k.smp_reach = 0;
   for (int i = 0; i < k.n_smp; ++i) k.smp_reach = mx(k.smp_reach, mx(k.smp[i].dy, -k.smp[i].dy));
-  k.row_stride = (int64_t)(kRowBufs + k.tk_rows) * k.W +
-                 (int64_t)tile * k.W * (8 + k.tk_rows) + 2 * (int64_t)(tile + k.smp_reach) * k.W;
+  k.row_stride = (int64_t)(kRowBufs + k.tk_rows) * k.W + (int64_t)k.tile * k.W * (8 + k.tk_rows) +
+                 2 * (int64_t)(k.tile + k.smp_reach) * k.W;
   su.scratch = malloc(sizeof(T) * (size_t)(k.row_stride * k.n_threads));
   su.part = (double*)calloc((size_t)(k.n_tiles * kParts), sizeof(double));
   if (!su.scratch || !su.part) return false;
