@@ -25,7 +25,7 @@ psutil = pytest.importorskip("psutil")
 from fit import cluster  # noqa: E402
 from fit.scenes import get_scene  # noqa: E402
 
-pytestmark = pytest.mark.xdist_group("ray")
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]  # renders and fits on Ray
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TASK_TITLE = "ray::_render_task"  # a worker's process title while it runs a render task
