@@ -102,14 +102,10 @@ def _run(prog: str, work, *args) -> int:
     """Run ``work(*args)``: a failure is one line on stderr and exit code 1, Ctrl-C 130."""
     from hdao_diff import HDAOError
 
-    from .buffers import BufferError
-    from .exr import EXRError
-    from .scenes import SceneError
-
     try:
         work(*args)
-    except (HDAOError, SceneError, EXRError, BufferError, ValueError, OSError,
-            RuntimeError) as exc:
+    # SceneError, EXRError and BufferError are ValueErrors (naming them here would load JAX)
+    except (HDAOError, ValueError, OSError, RuntimeError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return FAILURE
     except KeyboardInterrupt:

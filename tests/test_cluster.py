@@ -125,13 +125,8 @@ def test_an_interrupted_driver_reruns_only_what_had_not_finished(address, tmp_pa
     deadline = time.monotonic() + 90
     while not list(out.glob("crevices.view*.json")) and time.monotonic() < deadline:
         time.sleep(0.05)
-    for _ in range(30):  # Ctrl-C, again while it runs (a signal can land in a gc callback)
-        proc.send_signal(signal.SIGINT)
-        try:
-            _, err = proc.communicate(timeout=2)
-            break
-        except subprocess.TimeoutExpired:
-            pass
+    proc.send_signal(signal.SIGINT)  # Ctrl-C
+    _, err = proc.communicate(timeout=60)
     finished = sorted(p.name for p in out.glob("crevices.view*.json"))
     assert proc.returncode == 130, err
     assert 1 <= len(finished) < 3, finished
