@@ -35,7 +35,7 @@ LOSSES = ("linear", "srgb")
 NOISE_SIGMAS = 3.0
 #: `depth_noise`'s quantile of |second difference| and that quantile of |N(0, 1)|.
 NOISE_QUANTILE, NOISE_QUANTILE_Z = 0.25, 0.3186
-#: The most depth noise can be, relative to the depth (float32 rounding is about 6e-8).
+#: The most depth noise can be, relative to the depth (float32 rounding is about 3e-8).
 NOISE_CAP = 1e-5
 
 
@@ -157,8 +157,9 @@ def depth_noise(targets: Sequence[Target]) -> float:
     1/z of a plane is affine in screen coordinates, so the second difference of 1/z is zero on
     planes and the noise there shows alone; a low quantile keeps edges and curvature out
     (calibrated for Gaussian noise: the second difference of white noise has 6 times its
-    variance). Scaled back to z by z^2 (d(1/z) = -dz / z^2), and capped at `NOISE_CAP` of the
-    median depth: anything rougher is the surface itself, which the accept test must resolve.
+    variance). Scaled back to z by z^2 (d(1/z) = -dz / z^2); at least float32's rounding of
+    the median depth (exactly planar data shows none), and at most `NOISE_CAP` of it: anything
+    rougher is the surface itself, which the accept test must resolve.
     """
     out, depth = [], []
     for t in targets:
@@ -174,7 +175,9 @@ def depth_noise(targets: Sequence[Target]) -> float:
     if not a.size:
         return 0.0
     sigma = float(np.quantile(a, NOISE_QUANTILE) / (NOISE_QUANTILE_Z * np.sqrt(6.0)))
-    return min(sigma, NOISE_CAP * float(np.median(np.concatenate(depth))))
+    z_med = float(np.median(np.concatenate(depth)))
+    rounding = z_med * float(np.finfo(np.float32).eps) / np.sqrt(12.0)
+    return float(np.clip(sigma, rounding, NOISE_CAP * z_med))
 
 
 def accept_temperature_floor(temperature: Any, params: Mapping[str, Any], noise: Any):

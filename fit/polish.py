@@ -24,7 +24,7 @@ SPANS = {
 }
 #: Points per parameter per round (odd: the centre is the current value, not scored again):
 #: the first round explores, the later ones refine.
-POINTS = (9, 5, 5, 5)
+POINTS = (13, 5, 5, 5)
 #: Relative error change below which a parameter counts as not pinned by the data.
 FLAT = 1e-3
 #: How a radius can run off with the error unchanged: reject upwards (no depth step is that

@@ -6,10 +6,12 @@ the exact shader would otherwise pass for noise."""
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +19,22 @@ import numpy as np
 from hdao_diff import to_unconstrained
 
 from .objective import Target, residuals, unpack
+
+
+@functools.lru_cache(maxsize=16)
+def _jacobians(names, kernel_scale, quality, loss):
+    """Compiled (residual Jacobian, parameter map's Jacobian) in the unconstrained coordinates;
+    the targets are traced, so equal shapes share the compile."""
+
+    def both(u, targets, temperature, noise):
+        def res(v):
+            return residuals(v, targets, names, kernel_scale, quality, temperature, loss, noise)
+
+        J = jax.jacfwd(res)(u)
+        D = jax.jacfwd(lambda v: jnp.stack([unpack(v, names)[n] for n in names]))(u)
+        return J, D
+
+    return eqx.filter_jit(both)
 
 
 def standard_errors(
@@ -39,13 +57,9 @@ def standard_errors(
     pinned) are held fixed, so their flat direction does not make J^T J singular."""
     u0 = to_unconstrained(params)
     u = jnp.asarray([u0[n] for n in names], jnp.float32)
-
-    def res(v):
-        return residuals(v, targets, names, kernel_scale, quality, temperature, loss, noise)
-
-    J = np.asarray(jax.jacfwd(res)(u), np.float64)
-    D = np.asarray(jax.jacfwd(lambda v: jnp.stack([unpack(v, names)[n] for n in names]))(u),
-                   np.float64)
+    jac = _jacobians(tuple(names), tuple(kernel_scale), int(quality), loss)
+    J, D = jac(u, list(targets), jnp.float32(temperature), jnp.float32(noise))
+    J, D = np.asarray(J, np.float64), np.asarray(D, np.float64)
     n_pix = int(sum(int(np.asarray(t.counted).sum()) for t in targets))
     k = len(names)
     dof = max(n_pix - k, 1)

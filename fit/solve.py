@@ -84,6 +84,9 @@ def kernel_scale_candidates(
 
 @dataclass
 class Stage:
+    """One continuation stage of one start: its soft loss at `temperature` and the hard error
+    at its radii (with their best intensity)."""
+
     temperature: float
     steps: int
     loss: float
@@ -93,7 +96,9 @@ class Stage:
 
 @dataclass
 class FitResult:
-    """One problem's fit: parameters, errors in the fit's loss, counts and the record."""
+    """One problem's fit: parameters, errors in the fit's loss, counts and the record.
+    `stages`: the continuation of the start whose point won (the first start's when a scan
+    point won); `searched`: every kernel scale's best scan error and every start's end."""
 
     params: dict[str, float]
     kernel_scale: tuple[float, float]
@@ -357,7 +362,7 @@ def _finish(st: _Problem, names, ks, quality, solver, loss, last_temp, polish) -
             if all(abs(math.log10(r / q)) > 0.15 for q in seen):
                 picked.append(c)
                 seen.append(r)
-            if len(picked) == polish:
+            if len(picked) == (polish if k <= 3 else 2 * polish):
                 break
         best = None
         # accepts on both sides of the depth's rounding noise: below it, the hard accept test
@@ -387,6 +392,7 @@ def _finish(st: _Problem, names, ks, quality, solver, loss, last_temp, polish) -
     steps = sum(s.steps for s in st.starts)
     winner = st.starts[win if win is not None else 0]
     ok = winner.last != "non_finite" and all(math.isfinite(v) for v in params.values())
+    views = hard_mse(st.targets, params, ks, quality, loss)
     return FitResult(
         params=params,
         kernel_scale=ks,
@@ -394,8 +400,8 @@ def _finish(st: _Problem, names, ks, quality, solver, loss, last_temp, polish) -
         solver=solver,
         loss=loss,
         mse_default=st.default_error,
-        mse_fitted=float(np.mean(hard_mse(st.targets, params, ks, quality, loss))),
-        mse_views=hard_mse(st.targets, params, ks, quality, loss),
+        mse_fitted=float(np.mean(views)),
+        mse_views=views,
         steps=steps,
         evaluations=steps * (k + 1) + st.evaluations,
         seconds=0.0,
