@@ -187,7 +187,7 @@ template <class T> struct Item {
   T iang;
   // soft_scales derivatives
   T dia_dm, dm_da, dm_dr, dir_dr, diang_daa;
-  // The reflected forward (see `reflect_tile`): exp(2 a ia), exp(-2 r ir), and whether they
+  // The reflected passes (see `reflect_exps`): exp(2 a ia), exp(-2 r ir), and whether they
   // and the sample exponentials stay in range at this temperature.
   bool reflect;
   T c1, c2;
@@ -469,24 +469,44 @@ HDAO_INLINE void value_cols(int j0, int j1, int dx, int W, T w, const T* zc, con
   }
 }
 
+// One sample's rows for the pixels of row i: the (clamped) A and B rows of the value planes
+// and of nhat_z, its interior columns and weight.
+template <class T> struct SampleRows {
+  int64_t ra, rb;
+  const T *zA, *zB, *nA, *nB, *uA, *uB;
+  Cols c;
+  T w;
+};
+
+template <class T> HDAO_INLINE SampleRows<T> sample_rows(const Call<T>& k, int i,
+                                                         const Sample& sm) {
+  SampleRows<T> o;
+  const int64_t W = k.W;
+  o.ra = clampi((int64_t)i + sm.dy, k.H), o.rb = clampi((int64_t)i - sm.dy, k.H);
+  o.zA = k.zs + o.ra * W, o.zB = k.zs + o.rb * W;
+  o.nA = k.zn ? k.zn + o.ra * W : nullptr, o.nB = k.zn ? k.zn + o.rb * W : nullptr;
+  const T* u = k.nh ? k.nh + 2 * k.HW : nullptr;
+  o.uA = u ? u + o.ra * W : nullptr, o.uB = u ? u + o.rb * W : nullptr;
+  o.c = interior(sm.dx, k.W);
+  o.w = (T)sm.w;
+  return o;
+}
+
 template <class T, bool SOFT, bool NORM> void value_row(const Call<T>& k, int i, const Rows<T>& R) {
   const int W = k.W;
   for (int j = 0; j < W; ++j) R.occ[j] = T(0);
   const T* zc = k.zs + (int64_t)i * W;
   const T* nc = NORM ? k.zn + (int64_t)i * W : nullptr;
   for (int s = 0; s < k.n_smp; ++s) {
-    const Sample& sm = k.smp[s];
-    const int64_t ra = clampi((int64_t)i + sm.dy, k.H), rb = clampi((int64_t)i - sm.dy, k.H);
-    const T* zA = k.zs + ra * W;
-    const T* zB = k.zs + rb * W;
-    const T* nA = NORM ? k.zn + ra * W : nullptr;
-    const T* nB = NORM ? k.zn + rb * W : nullptr;
-    const Cols c = interior(sm.dx, W);
-    const T w = (T)sm.w;
-    value_cols<T, SOFT, NORM, true>(0, c.lo, sm.dx, W, w, zc, zA, zB, nc, nA, nB, R.occ, k.it);
-    value_cols<T, SOFT, NORM, false>(c.lo, c.hi, sm.dx, W, w, zc, zA, zB, nc, nA, nB, R.occ,
-                                     k.it);
-    value_cols<T, SOFT, NORM, true>(c.hi, W, sm.dx, W, w, zc, zA, zB, nc, nA, nB, R.occ, k.it);
+    const int dx = k.smp[s].dx;
+    const SampleRows<T> q = sample_rows(k, i, k.smp[s]);
+    const Cols c = q.c;
+    value_cols<T, SOFT, NORM, true>(0, c.lo, dx, W, q.w, zc, q.zA, q.zB, nc, q.nA, q.nB, R.occ,
+                                    k.it);
+    value_cols<T, SOFT, NORM, false>(c.lo, c.hi, dx, W, q.w, zc, q.zA, q.zB, nc, q.nA, q.nB,
+                                     R.occ, k.it);
+    value_cols<T, SOFT, NORM, true>(c.hi, W, dx, W, q.w, zc, q.zA, q.zB, nc, q.nA, q.nB, R.occ,
+                                    k.it);
   }
 }
 
@@ -554,65 +574,9 @@ HDAO_INLINE BTerm<T> b_term(T dB, T E1p, T E2p, const Item<T>& it) {
   return o;
 }
 
-// Pass 2 of the forward, one row: occ += w * value.
-template <class T, bool REFL, bool CLAMP>
-HDAO_INLINE void reflect_pass2(int j0, int j1, int dx, int W, T w, const T* zc, const T* zb,
-                               const T* eA1, const T* eA2, const T* eB1, const T* eB2, T* occ,
-                               const Item<T>& it) {
-  T* __restrict o = occ;
-#pragma GCC ivdep
-  for (int j = j0; j < j1; ++j) {
-    const int jb = CLAMP ? clampi((int64_t)j - dx, W) : j - dx;
-    const T Da = (T(1) + mn(eA1[j], it.b1)) * (T(1) + mn(eA2[j], it.b1));
-    const BTerm<T> b = b_term<T, REFL>(zc[j] - zb[jb], REFL ? eB1[jb] : T(0),
-                                       REFL ? eB2[jb] : T(0), it);
-    const T t = Da * b.Db;
-    o[j] += w * (t < it.sp.big * b.Nb ? b.Nb / t : T(0));
-  }
-}
-
 // Rows [u0, u1) a sample's pass 1 covers for the tile [r0, r1): its rows and its B rows.
 HDAO_INLINE void b_rows(int r0, int r1, int dy, int H, int& u0, int& u1) {
   u0 = mx(mn(r0, r0 - dy), 0), u1 = mn(mx(r1, r1 - dy), H);
-}
-
-template <class T, bool NORM> void reflect_tile(const Call<T>& k, int r0, int r1,
-                                                const Rows<T>& R) {
-  const int W = k.W, H = k.H;
-  const Item<T>& it = k.it;
-  memset(R.occT, 0, sizeof(T) * (r1 - r0) * W);
-  for (int s = 0; s < k.n_smp; ++s) {
-    const Sample& sm = k.smp[s];
-    const int dx = sm.dx, dy = sm.dy;
-    const T w = (T)sm.w;
-    const Cols c = interior(dx, W);
-    int u0, u1;
-    b_rows(r0, r1, dy, H, u0, u1);
-    for (int path = 0; path < (NORM ? 2 : 1); ++path) {
-      const T* src = path ? k.zn : k.zs;
-      reflect_exps(k, src, dx, dy, u0, u1, R);
-      for (int i = r0; i < r1; ++i) {
-        const int64_t rbr = (int64_t)i - dy;
-        const bool refl = rbr >= 0 && rbr < H;
-        const int64_t rb = clampi(rbr, H);
-        const T* zc = src + (int64_t)i * W;
-        const T* zb = src + rb * W;
-        const T* eA1 = R.E1 + (int64_t)(i - u0) * W;
-        const T* eA2 = R.E2 + (int64_t)(i - u0) * W;
-        const T* eB1 = R.E1 + (rb - u0) * W;
-        const T* eB2 = R.E2 + (rb - u0) * W;
-        T* occ = R.occT + (int64_t)(i - r0) * W;
-        reflect_pass2<T, false, true>(0, c.lo, dx, W, w, zc, zb, eA1, eA2, eB1, eB2, occ, it);
-        if (refl)
-          reflect_pass2<T, true, false>(c.lo, c.hi, dx, W, w, zc, zb, eA1, eA2, eB1, eB2, occ,
-                                        it);
-        else
-          reflect_pass2<T, false, false>(c.lo, c.hi, dx, W, w, zc, zb, eA1, eA2, eB1, eB2, occ,
-                                         it);
-        reflect_pass2<T, false, true>(c.hi, W, dx, W, w, zc, zb, eA1, eA2, eB1, eB2, occ, it);
-      }
-    }
-  }
 }
 
 // The occlusion sums of rows [r0, r1) into R.occT.
@@ -668,36 +632,29 @@ void grad_row(const Call<T>& k, int i, const Rows<T>& R, Post& post) {
   const int W = k.W;
   T* zero[] = {R.Sc, R.Scn, R.Sa, R.Sr, R.Sia, R.Sir, R.Sns};
   for (T* p : zero) memset(p, 0, sizeof(T) * W);
-  const T* u = NORM ? k.nh + 2 * k.HW : nullptr;
   const T* zc = k.zs + (int64_t)i * W;
   const T* znc = NORM ? k.zn + (int64_t)i * W : nullptr;
   for (int s = 0; s < k.n_smp; ++s) {
     const Sample& sm = k.smp[s];
-    const int64_t ra = clampi((int64_t)i + sm.dy, k.H), rb = clampi((int64_t)i - sm.dy, k.H);
-    const T* zA = k.zs + ra * W;
-    const T* zB = k.zs + rb * W;
-    const T* nA = NORM ? k.zn + ra * W : nullptr;
-    const T* nB = NORM ? k.zn + rb * W : nullptr;
-    const T* uA = NORM ? u + ra * W : nullptr;
-    const T* uB = NORM ? u + rb * W : nullptr;
-    const Cols c = interior(sm.dx, W);
-    const T w = (T)sm.w;
-    grad_cols<T, NORM, true>(0, c.lo, sm.dx, W, w, zc, zA, zB, znc, nA, nB, uA, uB, R, k.it);
-    grad_cols<T, NORM, false>(c.lo, c.hi, sm.dx, W, w, zc, zA, zB, znc, nA, nB, uA, uB, R,
-                              k.it);
-    grad_cols<T, NORM, true>(c.hi, W, sm.dx, W, w, zc, zA, zB, znc, nA, nB, uA, uB, R, k.it);
-    post(0, sm, i, ra, rb, c, R.cAz, R.cBz);
-    if (NORM) post(1, sm, i, ra, rb, c, R.cAn, R.cBn);
+    const SampleRows<T> q = sample_rows(k, i, sm);
+    const Cols c = q.c;
+    grad_cols<T, NORM, true>(0, c.lo, sm.dx, W, q.w, zc, q.zA, q.zB, znc, q.nA, q.nB, q.uA,
+                             q.uB, R, k.it);
+    grad_cols<T, NORM, false>(c.lo, c.hi, sm.dx, W, q.w, zc, q.zA, q.zB, znc, q.nA, q.nB, q.uA,
+                              q.uB, R, k.it);
+    grad_cols<T, NORM, true>(c.hi, W, sm.dx, W, q.w, zc, q.zA, q.zB, znc, q.nA, q.nB, q.uA,
+                             q.uB, R, k.it);
+    post(0, sm, i, q.ra, q.rb, c, R.cAz, R.cBz);
+    if (NORM) post(1, sm, i, q.ra, q.rb, c, R.cAn, R.cBn);
   }
 }
 
-// The derivative pass with reflected exponentials (see `reflect_tile`), for a tile: per
-// sample and path, pass 1 as in the forward, then per row the pair's value and derivatives
-// from the A sample's and the reflected B sample's terms, with one division: with
-// t = Da Db, 1 / Da = Db / t and 1 / Db = Da / t. The per-pixel sums go to the tile-sized
-// arrays (tS), the forward's value to occT when OCC (the same bits as the forward), the
-// coefficients of the sample texels to R.cAz, R.cBz for `post`.
-template <class T, bool PATH1, bool OCC, bool REFL, bool CLAMP>
+// Pass 2 of the reflected passes (see `reflect_exps`), one row: the pair's value from the A
+// sample's and the (reflected or direct) B sample's terms, into occT when OCC; with GRAD its
+// derivatives, with one more division: with t = Da Db, 1 / Da = Db / t and 1 / Db = Da / t.
+// The per-pixel sums go to the tile-sized arrays (tS), the coefficients of the sample texels
+// to cAo, cBo for `post`.
+template <class T, bool GRAD, bool PATH1, bool OCC, bool REFL, bool CLAMP>
 HDAO_INLINE void grad_cols_r(int j0, int j1, int dx, int W, T w, const T* zc, const T* zA,
                              const T* zB, const T* eA1, const T* eA2, const T* eB1,
                              const T* eB2, const T* uA, const T* uB, T* occ, T* const* S,
@@ -724,6 +681,8 @@ HDAO_INLINE void grad_cols_r(int j0, int j1, int dx, int W, T w, const T* zc, co
     const T t = Da * b.Db;
     const bool kept = t < sp.big * b.Nb;
     const T v = kept ? b.Nb / t : T(0);
+    if (OCC) o[j] += w * v;
+    if (!GRAD) continue;
     const T rt = T(1) / t;
     const T ia_ = rt * b.Db, ib_ = rt * Da;  // 1 / Da and 1 / Db
     // a dropped pair's terms may overflow (inf * 0): selected away
@@ -731,7 +690,6 @@ HDAO_INLINE void grad_cols_r(int j0, int j1, int dx, int W, T w, const T* zc, co
     const T q1b = kept ? b.n1b * ib_ : T(0), q2b = kept ? b.n2b * ib_ : T(0);
     const T gA = v * (q1a * sp.ia - q2a * sp.ir), gB = v * (q1b * sp.ia - q2b * sp.ir);
     const T cA = w * gA, cB = w * gB;
-    if (OCC) o[j] += w * v;
     Sc[j] += cA + cB;
     if (PATH1) Sns[j] += cA * uA[ja] + cB * uB[jb];
     Sa[j] += w * (v * (q1a + q1b));
@@ -742,13 +700,15 @@ HDAO_INLINE void grad_cols_r(int j0, int j1, int dx, int W, T w, const T* zc, co
   }
 }
 
-template <class T, bool NORM, bool OCC, class Post>
+// A tile's reflected pass: per sample and path, pass 1 (`reflect_exps`) then pass 2 row by
+// row, then post(path, sample, row, ...) (JVP tangents, VJP scatter) when GRAD.
+template <class T, bool NORM, bool OCC, bool GRAD, class Post>
 void grad_tile(const Call<T>& k, int r0, int r1, const Rows<T>& R, Post& post) {
   const int W = k.W, H = k.H;
   const Item<T>& it = k.it;
   const int64_t tw = (int64_t)(r1 - r0) * W;
   if (OCC) memset(R.occT, 0, sizeof(T) * tw);
-  memset(R.tS, 0, sizeof(T) * 7 * (int64_t)k.tile * W);
+  if (GRAD) memset(R.tS, 0, sizeof(T) * 7 * (int64_t)k.tile * W);
   const T* u = NORM ? k.nh + 2 * k.HW : nullptr;
   for (int s = 0; s < k.n_smp; ++s) {
     const Sample& sm = k.smp[s];
@@ -777,24 +737,22 @@ void grad_tile(const Call<T>& k, int r0, int r1, const Rows<T>& R, Post& post) {
         T* occ = R.occT + off;
         T* S[7];
         for (int q = 0; q < 7; ++q) S[q] = R.tS + q * (int64_t)k.tile * W + off;
-#define HDAO_GC(P1)                                                                             \
-  grad_cols_r<T, P1, OCC, false, true>(0, c.lo, dx, W, w, zc, zA, zB, eA1, eA2, eB1, eB2, uA,  \
-                                       uB, occ, S, R.cAz, R.cBz, it);                           \
-  if (refl)                                                                                    \
-    grad_cols_r<T, P1, OCC, true, false>(c.lo, c.hi, dx, W, w, zc, zA, zB, eA1, eA2, eB1, eB2, \
-                                         uA, uB, occ, S, R.cAz, R.cBz, it);                     \
-  else                                                                                         \
-    grad_cols_r<T, P1, OCC, false, false>(c.lo, c.hi, dx, W, w, zc, zA, zB, eA1, eA2, eB1,     \
-                                          eB2, uA, uB, occ, S, R.cAz, R.cBz, it);               \
-  grad_cols_r<T, P1, OCC, false, true>(c.hi, W, dx, W, w, zc, zA, zB, eA1, eA2, eB1, eB2, uA,  \
-                                       uB, occ, S, R.cAz, R.cBz, it);
+#define HDAO_GC(P1, RF, CL, J0, J1)                                                           \
+  grad_cols_r<T, GRAD, P1, OCC, RF, CL>(J0, J1, dx, W, w, zc, zA, zB, eA1, eA2, eB1, eB2, uA,  \
+                                        uB, occ, S, R.cAz, R.cBz, it)
+#define HDAO_ROW(P1)                                                                          \
+  HDAO_GC(P1, false, true, 0, c.lo);                                                          \
+  if (refl) HDAO_GC(P1, true, false, c.lo, c.hi);                                             \
+  else HDAO_GC(P1, false, false, c.lo, c.hi);                                                 \
+  HDAO_GC(P1, false, true, c.hi, W);
         if (path) {
-          HDAO_GC(true)
+          HDAO_ROW(true)
         } else {
-          HDAO_GC(false)
+          HDAO_ROW(false)
         }
+#undef HDAO_ROW
 #undef HDAO_GC
-        post(path, sm, i, ra, rb, c, R.cAz, R.cBz);
+        if (GRAD) post(path, sm, i, ra, rb, c, R.cAz, R.cBz);
       }
     }
   }
@@ -805,7 +763,7 @@ void grad_tile(const Call<T>& k, int r0, int r1, const Rows<T>& R, Post& post) {
 template <class T, bool NORM, bool OCC, class Post>
 void grad_any(const Call<T>& k, int r0, int r1, const Rows<T>& R, Post& post) {
   if (k.it.reflect) {
-    grad_tile<T, NORM, OCC>(k, r0, r1, R, post);
+    grad_tile<T, NORM, OCC, true>(k, r0, r1, R, post);
     return;
   }
   if (OCC) occ_tile(k, r0, r1, R);
@@ -818,6 +776,14 @@ void grad_any(const Call<T>& k, int r0, int r1, const Rows<T>& R, Post& post) {
   }
 }
 
+// The tile arrays of the per-pixel derivative sums (see `grad_cols`).
+template <class T> struct TileSums { const T *Sc, *Scn, *Sa, *Sr, *Sia, *Sir, *Sns; };
+template <class T> TileSums<T> tile_sums(const Call<T>& k, const Rows<T>& R) {
+  const int64_t tw = (int64_t)k.tile * k.W;
+  const T* b = R.tS;
+  return {b, b + tw, b + 2 * tw, b + 3 * tw, b + 4 * tw, b + 5 * tw, b + 6 * tw};
+}
+
 template <class T> HDAO_INLINE bool keep_at(const Call<T>& k, int64_t p) {
   return finite(k.it.z[p]) && (!k.mask || k.it.m[p] != 0);
 }
@@ -825,8 +791,8 @@ template <class T> HDAO_INLINE bool keep_at(const Call<T>& k, int64_t p) {
 // ---------------------------------------------------------------------------------------------
 // Forward
 
-template <class T> struct NoPost {
-  HDAO_INLINE void operator()(const Sample&, int64_t, int64_t, Cols) {}
+struct NoPost {
+  template <class... A> HDAO_INLINE void operator()(A...) {}
 };
 
 template <class T> void occ_row(const Call<T>& k, int i, const Rows<T>& R) {
@@ -841,8 +807,9 @@ template <class T> void occ_row(const Call<T>& k, int i, const Rows<T>& R) {
 
 template <class T> void occ_tile(const Call<T>& k, int r0, int r1, const Rows<T>& R) {
   if (k.soft && k.it.reflect) {
-    if (k.normals) reflect_tile<T, true>(k, r0, r1, R);
-    else reflect_tile<T, false>(k, r0, r1, R);
+    NoPost post;
+    if (k.normals) grad_tile<T, true, true, false>(k, r0, r1, R, post);
+    else grad_tile<T, false, true, false>(k, r0, r1, R, post);
     return;
   }
   for (int i = r0; i < r1; ++i) {
@@ -1061,9 +1028,7 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
   } else {
     occ_tile(k, r0, r1, R);
   }
-  const T* Sc = R.tS;
-  const T *Scn = Sc + tw, *Sa = Sc + 2 * tw, *Sr = Sc + 3 * tw, *Sia = Sc + 4 * tw;
-  const T *Sir = Sc + 5 * tw, *Sns = Sc + 6 * tw;
+  const TileSums<T> S = tile_sums(k, R);
   for (int i = r0; i < r1; ++i) {
     const int64_t o = (int64_t)i * W, ot = (int64_t)(i - r0) * W;
     for (int j = 0; j < W; ++j) {
@@ -1088,13 +1053,13 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
           const T dia = it.dia_dm * (it.dm_da * da + it.dm_dr * dr);
           const T dir = it.dir_dr * dr;
           docc = (k.tz || k.dzn) ? R.tTk[q * tw + pt] : T(0);
-          if (k.tz && keep) docc += Sc[pt] * k.tz[q * HW + p];
-          docc += (-it.sp.ia * Sa[pt]) * da + (it.sp.ir * Sr[pt]) * dr + Sia[pt] * dia +
-                  Sir[pt] * dir;
+          if (k.tz && keep) docc += S.Sc[pt] * k.tz[q * HW + p];
+          docc += (-it.sp.ia * S.Sa[pt]) * da + (it.sp.ir * S.Sr[pt]) * dr + S.Sia[pt] * dia +
+                  S.Sir[pt] * dir;
           if (k.normals) {
             T dznc = k.nh[2 * HW + p] * dns;
             if (k.dzn) dznc += k.dzn[q * HW + p];
-            docc += Scn[pt] * dznc - Sns[pt] * dns;
+            docc += S.Scn[pt] * dznc - S.Sns[pt] * dns;
           }
         }
         T docct = docc;
@@ -1246,23 +1211,20 @@ template <class T> void vjp_bwd_task(void* ctx, int64_t tt, int slot) {
     VjpPost<T> post{&k};
     if (k.normals) grad_any<T, true, false>(k, r0, r1, R, post);
     else grad_any<T, false, false>(k, r0, r1, R, post);
-    const int64_t tw = (int64_t)k.tile * W;
-    const T* Sc = R.tS;
-    const T *Scn = Sc + tw, *Sa = Sc + 2 * tw, *Sr = Sc + 3 * tw, *Sia = Sc + 4 * tw;
-    const T *Sir = Sc + 5 * tw, *Sns = Sc + 6 * tw;
+    const TileSums<T> S = tile_sums(k, R);
     for (int i = r0; i < r1; ++i) {
       const int64_t o = (int64_t)i * W, ot = (int64_t)(i - r0) * W;
       for (int j = 0; j < W; ++j) {
         const int64_t pt = ot + j;
         const T cp = k.cpx[o + j];
-        if (k.gz) k.gz[o + j] += cp * Sc[pt];
-        acc[P_A] += (double)(cp * Sa[pt]);
-        acc[P_R] += (double)(cp * Sr[pt]);
-        acc[P_IA] += (double)(cp * Sia[pt]);
-        acc[P_IR] += (double)(cp * Sir[pt]);
+        if (k.gz) k.gz[o + j] += cp * S.Sc[pt];
+        acc[P_A] += (double)(cp * S.Sa[pt]);
+        acc[P_R] += (double)(cp * S.Sr[pt]);
+        acc[P_IA] += (double)(cp * S.Sia[pt]);
+        acc[P_IR] += (double)(cp * S.Sir[pt]);
         if (k.normals) {
-          if (k.gzn) k.gzn[o + j] += cp * Scn[pt];
-          acc[P_NS] += (double)(cp * (Scn[pt] * k.nh[2 * HW + o + j] - Sns[pt]));
+          if (k.gzn) k.gzn[o + j] += cp * S.Scn[pt];
+          acc[P_NS] += (double)(cp * (S.Scn[pt] * k.nh[2 * HW + o + j] - S.Sns[pt]));
         }
       }
     }
