@@ -408,3 +408,14 @@ def test_jvp_tangent_chunks():
         part_p = nat.jvp(cfg, z[None], p, t_params=tp[:, lo:hi], normals=n[None], mask=m[None])
         assert np.array_equal(part_p[1], all9_p[:, lo:hi])
     assert np.array_equal(ao, nat.forward(cfg, z[None], p, n[None], m[None]))
+
+
+def test_caller_keeps_its_subnormals():
+    """Denormals are flushed only while the kernel runs: the calling thread (which also runs
+    tiles) gets its floating-point state back."""
+    tiny = np.array([np.finfo(np.float64).tiny, np.finfo(np.float32).tiny])
+    assert np.all(tiny / 4 > 0)  # subnormal results, not flushed
+    _all_outputs(1)
+    _all_outputs(2)
+    assert np.all(tiny / 4 > 0)
+    assert np.float32(np.finfo(np.float32).tiny) / np.float32(4) > 0
