@@ -419,3 +419,29 @@ def test_caller_keeps_its_subnormals():
     _all_outputs(2)
     assert np.all(tiny / 4 > 0)
     assert np.float32(np.finfo(np.float32).tiny) / np.float32(4) > 0
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 6), (7, 1), (2, 3), (40, 2)])
+def test_tiny_images(torch, shape):
+    """Every read clamped (images narrower or shorter than the pattern), against the reference
+    (forward) and autodiff (VJP), soft with normals and sky."""
+    h, w = shape
+    rng = np.random.default_rng(h * 31 + w)
+    z = 2.0 + 0.03 * rng.standard_normal(shape)
+    z.flat[0] = np.inf
+    n = rng.standard_normal((3, h, w))
+    rec = recipe(2, (1.0, 1.0))
+    cfg = nat.config(rec, h, w, normals=True, soft=True)
+    p = nat.params_vector(*PARAMS, 0.3)
+    want = exact.ref.reference_hdao(z, *PARAMS[:3], quality=2, kernel_scale=(1.0, 1.0),
+                                    normals=n, normal_scale=PARAMS[3], accept_angle=PARAMS[4],
+                                    temperature=0.3)
+    exact._check(nat.forward(cfg, z[None], p, n[None])[0], want, True, f"native {shape}")
+    f = _plain(torch, rec, True, None, 0.3)
+    zr, nr, pr = (torch.tensor(a, requires_grad=True) for a in (z, n, p))
+    g = rng.standard_normal(shape)
+    (f(zr, nr, pr) * torch.tensor(g)).sum().backward()
+    gz, gn, gp = nat.vjp(cfg, z[None], p, g[None], n[None])
+    _close(gz[0], zr.grad.numpy(), "g_z")
+    _close(gn[0], nr.grad.numpy(), "g_normals")
+    _close(gp[0], pr.grad.numpy(), "g_params")
