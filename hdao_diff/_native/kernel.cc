@@ -9,9 +9,14 @@
 // The VJP scatters into its outputs in two phases (even tiles, then odd tiles, tiles at least
 // twice the rows a pixel reaches), so every output receives its terms in one fixed order.
 // Within a row the loops run over columns with a fixed sample, which the compiler vectorises;
-// clamp-to-edge reads are index clamps on the border columns only.
+// clamp-to-edge reads are index clamps on the border columns only. Sky is a far-in-front
+// sentinel in the value planes, so no loop tests it per sample.
+// The soft passes compute each texel pair's two exponentials once and reflect them for the
+// twin sample (`reflect_exps`), at temperatures where that is exact to working precision; the
+// definition's four-exponential form (`soft_pair`, `soft_pair_d`) runs otherwise.
 // Floating point: no contraction (-ffp-contract=off) except the explicit fma of exp's
-// polynomial, so every ISA copy gives the same bits.
+// polynomial, so every ISA copy gives the same bits. Denormals are flushed in the pool's
+// threads (pool.cc); the cutoffs of _kernel.py keep the arithmetic above them regardless.
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
