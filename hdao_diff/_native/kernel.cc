@@ -16,7 +16,7 @@
 // definition's four-exponential form (`soft_pair`, `soft_pair_d`) runs otherwise.
 // Floating point: no contraction (-ffp-contract=off) except the explicit fma of exp's
 // polynomial, so every ISA copy gives the same bits. Denormals are flushed in the pool's
-// threads (pool.cc); the cutoffs of _kernel.py keep the arithmetic above them regardless.
+// threads (pool.cc), so no pass slows down on them.
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
