@@ -30,8 +30,8 @@ GRID_RANGES = {
 #: soft objective is flat in the reject radius far from the data's depth steps, so a solve from
 #: a poor reject can settle in a worse basin; the scan's best points are the solves' starts.
 SCAN_REJECT = tuple(float(v) for v in np.logspace(-2.0, 1.0, 7))
-#: The scan's accepts as shares of the reject radius.
-SCAN_ACCEPT_SHARES = (0.02, 0.1)
+#: The scan's large accept, as a share of the reject radius.
+SCAN_ACCEPT_SHARE = 0.1
 #: The scan's tiny accept, in depth-noise deviations: below the noise, the hard accept test
 #: passes pairs that differ by rounding alone.
 SCAN_NOISE = 0.1
@@ -123,13 +123,14 @@ def hard_scorer(targets: Sequence[Target], names: Sequence[str], kernel_scale, q
 
 def coarse_scan(targets, names, kernel_scale, quality, base: Mapping[str, float],
                 loss: str = "linear", noise: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """A hard-mode scan around `base`: `SCAN_REJECT` times three accepts (`SCAN_ACCEPT_SHARES`
-    of the reject; `SCAN_NOISE` depth-noise deviations when `noise` > 0), each at its best
+    """A hard-mode scan around `base`: `SCAN_REJECT` times three accepts (base's, clipped
+    below half the reject; `SCAN_ACCEPT_SHARE` of the reject; `SCAN_NOISE` depth-noise
+    deviations when `noise` > 0), each at its best
     intensity (the profiled score), `base`'s radii first. Returns (rows (N, k) in `names`
     order, with their best intensities; their errors (N,)); every row is one evaluation."""
     rows = [[base[n] for n in names]]
     for r in SCAN_REJECT:
-        accepts = [f * r for f in SCAN_ACCEPT_SHARES]
+        accepts = [min(base["accept_radius"], 0.5 * r), SCAN_ACCEPT_SHARE * r]
         accepts += [SCAN_NOISE * noise] if 0 < SCAN_NOISE * noise < 0.5 * r else []
         for a in accepts:
             p = {**base, "reject_radius": r, "accept_radius": a}
