@@ -50,7 +50,7 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -q
 
-# The edit loop: everything but the tests marked slow (Mitsuba renders, fits, notebooks).
+# The edit loop: all but the tests marked slow (renders, fits, notebooks, long compiles).
 .PHONY: test-fast
 test-fast: setup
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -q -m "not slow"

@@ -195,6 +195,7 @@ def test_torch_float32_closed_form_is_as_accurate_as_sigmoids(torch, monkeypatch
         assert np.isfinite(err_fast) and err_fast <= 2 * err_plain + 1e-6, (i, err_fast, err_plain)
 
 
+@pytest.mark.slow  # inductor compiles the per-gather functions
 def test_torch_compiled_path_matches(torch, monkeypatch):
     """The torch.compile'd per-gather functions give the eager functions' values and grads."""
     from hdao_diff.torch import _fused

@@ -124,6 +124,7 @@ def _jax_fn(hdj, quality, with_n, with_m):
     return f, args
 
 
+@pytest.mark.slow  # second order under XLA: long compiles
 @pytest.mark.xdist_group("grad_jax")
 @pytest.mark.parametrize("mode", ["fwd", "rev"])
 @pytest.mark.parametrize("config", ["mask_q2", "normals_mask_q2"])
