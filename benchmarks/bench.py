@@ -1,9 +1,10 @@
 """Time and memory of hdao-diff against the plain reference; writes docs/benchmarks.md.
 
-    python -m benchmarks.bench            # the full table (about 15 minutes on 2 cores)
-    python -m benchmarks.bench --quick    # small sizes, a minute or two
+    python -m benchmarks.bench            # the full table (about 20 minutes on 2 cores)
+    python -m benchmarks.bench --quick    # small sizes, a few minutes
 
-Every case runs in a worker process (`--worker ...`) so that torch and JAX never share the CPU:
+The native kernel, the compiled (framework) path and the plain reference, side by side. Every
+case runs in a worker process (`--worker ...`) so that torch and JAX never share the CPU:
 - torch times: one process; warm up (which compiles) first, then the median of timed calls,
   round-robin over the cases of one (size, quality), so ratios inside it see the same load;
 - torch memory: one process per (implementation, size), with MALLOC_MMAP_THRESHOLD_ fixed so
@@ -11,7 +12,11 @@ Every case runs in a worker process (`--worker ...`) so that torch and JAX never
   (5 -> /proc/self/clear_refs) and the extra peak is VmHWM - VmRSS across that call. (The
   threshold slows allocation, which is why times come from the other process.)
 - JAX: times, plus XLA's own account of the extra memory (`temp_size_in_bytes`) per compiled
-  function, and Levenberg-Marquardt steps per second (optimistix) at 256x256 quality 4.
+  function, and Levenberg-Marquardt steps per second (optimistix) at 256x256 quality 4;
+- first calls: one process per case at the reference size (the first call after the imports
+  against the median of the next three), after the others, so torch.compile's on-disk cache is
+  what a user's second process finds;
+- a measured bound: torch.exp over the soft kernel's exponentials alone, timed with each group.
 All cases use kernel_scale (1, 1) (the 1024x768 footprint at every size), float32, no normals.
 """
 
@@ -58,18 +63,23 @@ def scene(w: int, h: int):
     return z.astype(np.float32)
 
 
+#: The library's kernels (`HDAO_KERNEL` values) and the benchmark's own plain reference.
+KERNELS = ("native", "compiled")
+
+
 def _cases(cfg):
-    """(impl, mode, pass, w, h, q): the fast path everywhere; the plain one at the reference
-    size and quality 4 only (its unrolled JAX backward alone takes minutes to compile)."""
+    """(impl, mode, pass, w, h, q): the native and compiled kernels everywhere; the plain
+    reference at the reference size and quality 4 only (its unrolled JAX backward alone takes
+    minutes to compile)."""
     out = []
     for w, h, q in cfg["sizes"]:
-        impls = ("fast", "plain") if (w, h) == cfg["ref"] and q == 4 else ("fast",)
+        impls = (*KERNELS, "plain") if (w, h) == cfg["ref"] and q == 4 else KERNELS
         for impl in impls:
             for mode in ("hard", "soft"):
                 for pas in ("forward", "forward+backward") if mode == "soft" else ("forward",):
                     out.append((impl, mode, pas, w, h, q))
     # torch only: the plain reference with subnormals flushed to zero, which shows how much of
-    # the fast path's speed-up is its subnormal-free arithmetic (XLA flushes them itself)
+    # the kernels' speed-up is their subnormal-free arithmetic (XLA flushes them itself)
     w, h = cfg["ref"]
     out += [("plain-ftz", "soft", pas, w, h, 4) for pas in ("forward", "forward+backward")]
     return out
@@ -77,7 +87,8 @@ def _cases(cfg):
 
 def _groups(cfg):
     """The cases by (w, h, q): each group is timed round-robin, so that the ratios inside it
-    (fast vs plain, backward vs forward, hard vs soft) see the same load on a shared machine."""
+    (native vs compiled vs plain, backward vs forward, hard vs soft) see the same load on a
+    shared machine."""
     groups: dict[tuple, list] = {}
     for case in _cases(cfg):
         groups.setdefault(case[3:], []).append(case)
@@ -111,18 +122,23 @@ def _torch_call(impl, mode, pas, w, h, q):
     import torch
 
     import hdao_diff.torch as hdt
+    from hdao_diff.pattern import recipe
 
     from . import _plain
 
+    if impl == "exp-bound":  # the soft kernel's exponentials alone: 16 per gather and pixel
+        x = torch.empty(16 * recipe(q, KS).n_gathers * w * h).uniform_(-30.0, 0.0)
+        return lambda: torch.exp(x)
     z = torch.from_numpy(scene(w, h))[None, None]
     grad = pas == "forward+backward"
     t = TEMPERATURE if mode == "soft" else None
 
     def run():
-        return fast() if impl == "fast" else plain()
+        return plain() if impl.startswith("plain") else kernel()
 
-    def fast():
-        return call(lambda zz, ps: hdt.hdao(zz, *ps, quality=q, kernel_scale=KS, temperature=t))
+    def kernel():
+        return call(lambda zz, ps: hdt.hdao(zz, *ps, quality=q, kernel_scale=KS, temperature=t,
+                                            kernel=impl))
 
     def plain():
         return call(lambda zz, ps: _plain.torch_hdao(zz, *ps, q, KS, t))
@@ -149,6 +165,8 @@ def worker_torch_time(cfg, ftz=False):
         torch.set_flush_denormal(True)
     for cases in _groups(cfg).values():
         runs, first = {}, {}
+        if not ftz:  # the measured bound, timed with the cases it bounds
+            cases = [*cases, ("exp-bound", "soft", "forward", *cases[0][3:])]
         for case in (c for c in cases if (c[0] == "plain-ftz") == ftz):
             runs[case] = _torch_call(*case)
             t0 = time.perf_counter()
@@ -157,6 +175,40 @@ def worker_torch_time(cfg, ftz=False):
         for case, s in _round_robin(runs).items():
             print(json.dumps({"case": case, "ms": 1e3 * s, "first_ms": 1e3 * first[case]}),
                   flush=True)
+
+
+def _fresh_cases(cfg):
+    """The cases timed in a fresh process each: the kernels at the reference size, quality 4."""
+    w, h = cfg["ref"]
+    out = [c for c in _cases(cfg) if c[0] in KERNELS and c[3:] == (w, h, 4)]
+    return out + [(impl, "soft", "jacfwd (3 params)", w, h, 4) for impl in KERNELS]
+
+
+def worker_first(backend, case):
+    """One case in this fresh process: the first call after the imports (torch: including any
+    torch.compile; JAX: tracing and compiling under jit) and the median of the next three."""
+    impl, mode, pas, w, h, q = case
+    if backend == "torch":
+        run = _torch_call(*case)
+    else:
+        import jax
+
+        fns, args = _jax_fns(impl, mode, q, w, h)
+        f = jax.jit(fns[pas])
+
+        def run():
+            return jax.block_until_ready(f(*args))
+
+    t0 = time.perf_counter()
+    run()
+    first = time.perf_counter() - t0
+    nxt = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        run()
+        nxt.append(time.perf_counter() - t0)
+    print(json.dumps({"case": case, "first_ms": 1e3 * first,
+                      "next_ms": 1e3 * statistics.median(nxt)}), flush=True)
 
 
 def _status_kb(key):
@@ -198,8 +250,9 @@ def _jax_fns(impl, mode, q, w, h):
     t = TEMPERATURE if mode == "soft" else None
 
     def f(z, p):
-        if impl == "fast":
-            return hdj.hdao(z, p[0], p[1], p[2], quality=q, kernel_scale=KS, temperature=t)
+        if impl in KERNELS:
+            return hdj.hdao(z, p[0], p[1], p[2], quality=q, kernel_scale=KS, temperature=t,
+                            kernel=impl)
         return _plain.jax_hdao(z, p[0], p[1], p[2], q, KS, t)
 
     fns = {"forward": f}
@@ -268,8 +321,11 @@ def lm_rate(w, h, steps=10):
 
 def _worker(args, env=None):
     cmd = [sys.executable, "-m", "benchmarks.bench", *args]
-    res = subprocess.run(cmd, cwd=ROOT, env={**os.environ, **(env or {})}, check=True,
+    res = subprocess.run(cmd, cwd=ROOT, env={**os.environ, **(env or {})},
                          capture_output=True, text=True)
+    if res.returncode:
+        raise RuntimeError(f"worker {' '.join(args)} failed ({res.returncode}):\n"
+                           f"{res.stderr[-4000:]}")
     return [json.loads(line) for line in res.stdout.splitlines() if line.startswith("{")]
 
 
@@ -314,11 +370,23 @@ def collect(cfg):
         else:
             rows[("jax", *r["case"])] = r
     print(f"jax: {time.perf_counter() - t0:.0f} s", flush=True)
+    for case in _fresh_cases(cfg):
+        for be in ("torch", "jax"):
+            if be == "torch" and case[2].startswith("jacfwd"):
+                continue
+            for r in _worker(["--worker", "first", "--backend", be, "--case", json.dumps(case)],
+                             env):
+                rows.setdefault((be, *r["case"]), {}).update(
+                    fresh_first_ms=r["first_ms"], fresh_next_ms=r["next_ms"])
+    print(f"first calls in fresh processes: {time.perf_counter() - t0:.0f} s", flush=True)
     return rows, lm
 
 
 def _fmt_mb(b):
     return "" if b is None else f"{b / 2**20:.0f}"
+
+
+_ORDER = (*KERNELS, "plain", "plain-ftz", "exp-bound")
 
 
 def render(rows, lm, cfg, wall_s):
@@ -329,30 +397,43 @@ def render(rows, lm, cfg, wall_s):
         f"Generated by `python -m benchmarks.bench{' --quick' if cfg is QUICK else ''}` "
         f"({wall_s / 60:.1f} min). Machine: {_machine()}.",
         "",
-        "float32, kernel_scale (1, 1), no normals, soft temperature 0.1. `forward+backward`: "
-        "gradients w.r.t. depth and the 3 parameters; `jacfwd`: the forward-mode Jacobian "
-        "w.r.t. the 3 parameters. Hard mode has zero derivatives, so only its forward is timed. "
-        f"`speed-up` = plain reference time / this time (plain runs at {rw}x{rh} only). "
-        "`extra MB`: torch VmHWM - VmRSS across the call; JAX XLA's temp_size_in_bytes. "
-        "`first ms`: the first call (torch: includes torch.compile, cold cache; JAX: "
-        "lower+compile). The plain JAX reference is the loop unrolled under jit: 0.5-1 s here "
-        "at 1024x768 q4 soft, slower than a hand-written plain XLA version would be, so its JAX "
-        "speed-ups flatter the fast path; compare the absolute ms. "
+        "float32, kernel_scale (1, 1), no normals, soft temperature 0.1. `native`: the C++ "
+        "kernel (`kernel='native'`, what CPU inputs run by default); `compiled`: the framework "
+        "path (torch: the fused per-gather functions under inductor; JAX: the scan under XLA); "
+        "`plain`: the benchmark's plain reference. `forward+backward`: gradients w.r.t. depth "
+        "and the 3 parameters (JAX: `jax.grad`); `jacfwd`: the forward-mode Jacobian w.r.t. "
+        "the 3 parameters. Hard mode's valley tests have no derivatives, so only its forward is "
+        f"timed. `speed-up` = plain reference time / this time (plain runs at {rw}x{rh} only). "
+        "`extra MB`: torch VmHWM - VmRSS across the call; JAX XLA's temp_size_in_bytes (the "
+        "native kernel's own buffers are not XLA's). `warm-up ms`: the first call in the timing "
+        "process (torch: includes torch.compile; JAX: lower+compile). `fresh first ms`: the "
+        "first call after the imports in a process of its own (torch.compile's on-disk cache "
+        "as a second process finds it; JAX: tracing and compiling under jit), and `first / "
+        "next`: that over the median of the next three calls. `exp-bound`: torch.exp over the "
+        "soft kernel's exponentials (16 per gather and pixel) alone, for scale. The plain JAX "
+        "reference is the loop unrolled under jit: slower than a hand-written plain XLA version "
+        "would be, so its JAX speed-ups flatter the kernels; compare the absolute ms. "
         "`plain-ftz` (torch only): the plain reference with subnormals flushed to zero "
-        "(torch.set_flush_denormal(True), in its own process), for scale: part of the fast "
-        "path's speed-up is that it never forms a subnormal number.",
+        "(torch.set_flush_denormal(True), in its own process), for scale: part of the kernels' "
+        "speed-up is that they never form a subnormal number.",
         "",
         "| backend | impl | mode | pass | size | quality | median ms | speed-up | extra MB "
-        "| first ms |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| warm-up ms | fresh first ms | first / next |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for key in sorted(rows, key=lambda k: (k[0], k[1] != "fast", k[2], k[3], k[4] * k[5], k[6])):
+    for key in sorted((k for k in rows if "ms" in rows[k]),
+                      key=lambda k: (k[0], _ORDER.index(k[1]), k[2], k[3], k[4] * k[5], k[6])):
         be, impl, mode, pas, w, h, q = key
         r = rows[key]
         plain = rows.get((be, "plain", mode, pas, w, h, q))
-        sp = f"{plain['ms'] / r['ms']:.1f}x" if plain and impl == "fast" else ""
+        sp = f"{plain['ms'] / r['ms']:.1f}x" if plain and impl in KERNELS else ""
+        fresh = ratio = ""
+        if "fresh_first_ms" in r:
+            fresh = f"{r['fresh_first_ms']:.0f}"
+            ratio = f"{r['fresh_first_ms'] / r['fresh_next_ms']:.1f}"
+        warm = f"{r['first_ms']:.0f}" if "first_ms" in r else ""
         lines.append(f"| {be} | {impl} | {mode} | {pas} | {w}x{h} | {q} | {r['ms']:.1f} | {sp} | "
-                     f"{_fmt_mb(r.get('extra_bytes'))} | {r.get('first_ms', 0):.0f} |")
+                     f"{_fmt_mb(r.get('extra_bytes'))} | {warm} | {fresh} | {ratio} |")
     lines += ["", f"## Targets (at {rw}x{rh}, quality 4)", ""]
     lines += [f"- {t}" for t in targets(rows, lm, cfg)]
     return "\n".join(lines) + "\n"
@@ -362,38 +443,57 @@ def targets(rows, lm, cfg):
     w, h = cfg["ref"]
     budget = 50 * w * h * 4
 
+    def row(be, impl, mode, pas):
+        return rows.get((be, impl, mode, pas, w, h, 4), {})
+
     def ms(be, impl, mode, pas):
-        return rows[(be, impl, mode, pas, w, h, 4)]["ms"]
+        return row(be, impl, mode, pas).get("ms", float("nan"))
 
     def mem(be, impl, mode, pas):
-        return rows[(be, impl, mode, pas, w, h, 4)].get("extra_bytes", float("nan"))
+        return row(be, impl, mode, pas).get("extra_bytes", float("nan"))
 
     def line(what, value, ok, target):
         return f"{what}: {value} (target {target}) {'**met**' if ok else '**NOT met**'}"
 
     out = []
+    bound = ms("torch", "exp-bound", "soft", "forward")
     for be in ("torch", "jax"):
-        fwd = ms(be, "fast", "soft", "forward")
+        fwd = ms(be, "native", "soft", "forward")
+        nc = fwd / ms(be, "compiled", "soft", "forward")
+        out.append(line(f"{be} native / compiled soft forward", f"{nc:.2f}", nc <= 0.5,
+                        "<= 0.5"))
+        hd = ms(be, "native", "hard", "forward") / fwd
+        out.append(line(f"{be} native hard / soft forward", f"{hd:.2f}", hd <= 0.2, "<= 0.2"))
         sp = ms(be, "plain", "soft", "forward") / fwd
         need = 4.0 if be == "torch" else 1.0
-        out.append(line(f"{be} soft forward speed-up over the plain reference", f"{sp:.1f}x",
-                        sp >= need, f">= {need:g}x"))
+        out.append(line(f"{be} native soft forward speed-up over the plain reference",
+                        f"{sp:.1f}x", sp >= need, f">= {need:g}x"))
         if be == "torch":
             ftz = ms(be, "plain-ftz", "soft", "forward") / fwd
             out.append(f"(for scale: over the plain reference with subnormals flushed to zero, "
                        f"torch.set_flush_denormal(True), timed in a process of its own: "
-                       f"{ftz:.1f}x)")
-        fb = ms(be, "fast", "soft", "forward+backward") / fwd
-        out.append(line(f"{be} forward+backward / forward", f"{fb:.2f}", fb <= 3, "<= 3"))
-        if be == "jax":
-            jf = ms(be, "fast", "soft", "jacfwd (3 params)") / fwd
-            out.append(line("jax jacfwd (3 params) / forward", f"{jf:.2f}", jf <= 4, "<= 4"))
-        hd = ms(be, "fast", "hard", "forward") / fwd
-        out.append(line(f"{be} hard / soft forward", f"{hd:.2f}", hd <= 1 / 3, "<= 0.33"))
-        m = mem(be, "fast", "soft", "forward+backward")
+                       f"{ftz:.1f}x; the soft forward's exponentials alone, torch.exp: "
+                       f"{bound:.1f} ms against the native {fwd:.1f} ms)")
+        for impl in KERNELS:
+            f0 = ms(be, impl, "soft", "forward")
+            fb = ms(be, impl, "soft", "forward+backward") / f0
+            what = "jax.grad (depth and parameters)" if be == "jax" else "forward+backward"
+            out.append(line(f"{be} {impl} {what} / forward", f"{fb:.2f}", fb <= 3, "<= 3"))
+            if be == "jax":
+                jf = ms(be, impl, "soft", "jacfwd (3 params)") / f0
+                out.append(line(f"jax {impl} jacfwd (3 params) / forward", f"{jf:.2f}", jf <= 4,
+                                "<= 4"))
+        first = "forward+backward" if be == "torch" else "forward"
+        for impl in KERNELS:
+            r = row(be, impl, "soft", first)
+            if "fresh_first_ms" in r:
+                fr = r["fresh_first_ms"] / r["fresh_next_ms"]
+                out.append(line(f"{be} {impl} soft {first}: first call in a fresh process / "
+                                "median of the next three", f"{fr:.1f}", fr <= 3, "<= 3"))
+        m = mem(be, "native", "soft", "forward+backward")
         mp = mem(be, "plain", "soft", "forward+backward")
-        out.append(line(f"{be} forward+backward extra peak memory", f"{m / 2**20:.0f} MB "
-                        f"(plain: {mp / 2**20:.0f} MB)", m <= budget,
+        out.append(line(f"{be} native forward+backward extra peak memory",
+                        f"{m / 2**20:.0f} MB (plain: {mp / 2**20:.0f} MB)", m <= budget,
                         f"<= 50*H*W*4 = {budget / 2**20:.0f} MB"))
     if lm:
         out.append(line(f"Levenberg-Marquardt steps/s at {lm['size'][0]}x{lm['size'][1]} q4 "
@@ -406,7 +506,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.md"))
-    ap.add_argument("--worker", choices=["torch-time", "torch-mem", "jax"], help=argparse.SUPPRESS)
+    ap.add_argument("--worker", choices=["torch-time", "torch-mem", "jax", "first"],
+                    help=argparse.SUPPRESS)
+    ap.add_argument("--backend", help=argparse.SUPPRESS)
+    ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--impl", help=argparse.SUPPRESS)
     ap.add_argument("--size", help=argparse.SUPPRESS)
     ap.add_argument("--ftz", action="store_true", help=argparse.SUPPRESS)
@@ -419,6 +522,8 @@ def main(argv=None):
         return worker_torch_mem(cfg, a.impl, w, h)
     if a.worker == "jax":
         return worker_jax(cfg)
+    if a.worker == "first":
+        return worker_first(a.backend, tuple(json.loads(a.case)))
     t0 = time.perf_counter()
     rows, lm = collect(cfg)
     text = render(rows, lm, cfg, time.perf_counter() - t0)

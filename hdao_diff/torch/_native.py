@@ -67,8 +67,7 @@ def _mask_ptr(mask):
     return None if mask is None else mask.to(torch.uint8).contiguous()
 
 
-@torch.library.custom_op("hdao_diff::hdao", mutates_args=(), device_types="cpu")
-def hdao_op(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | None,
+def _forward(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | None,
             params: torch.Tensor, offsets: torch.Tensor, weights: torch.Tensor, total: float,
             soft: bool) -> torch.Tensor:
     """AO (B, H, W) of the prepared operands (see the module docstring)."""
@@ -83,13 +82,16 @@ def hdao_op(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | 
     return ao
 
 
+hdao_op = torch.library.custom_op("hdao_diff::hdao", _forward, mutates_args=(),
+                                  device_types="cpu")
+
+
 @hdao_op.register_fake
 def _(z, normals, mask, params, offsets, weights, total, soft):
     return torch.empty_like(z)
 
 
-@torch.library.custom_op("hdao_diff::hdao_vjp", mutates_args=(), device_types="cpu")
-def vjp_op(g: torch.Tensor, z: torch.Tensor, normals: torch.Tensor | None,
+def _vjp(g: torch.Tensor, z: torch.Tensor, normals: torch.Tensor | None,
            mask: torch.Tensor | None, params: torch.Tensor, offsets: torch.Tensor,
            weights: torch.Tensor, total: float, soft: bool, need_z: bool, need_normals: bool,
            need_params: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -108,6 +110,10 @@ def vjp_op(g: torch.Tensor, z: torch.Tensor, normals: torch.Tensor | None,
     return gz, gn, gp
 
 
+vjp_op = torch.library.custom_op("hdao_diff::hdao_vjp", _vjp, mutates_args=(),
+                                 device_types="cpu")
+
+
 def _vjp_outputs(z, normals, need_z, need_normals, need_params):
     b, h, w = z.shape  # an output not needed: a distinct empty tensor (outputs never alias)
     return (z.new_empty((b, h, w) if need_z else 0),
@@ -121,10 +127,10 @@ def _(g, z, normals, mask, params, offsets, weights, total, soft, need_z, need_n
     return _vjp_outputs(z, normals, need_z, need_normals, need_params)
 
 
-def _grads(g, z, normals, mask, params, offsets, weights, total, soft, needs):
+def _grads(g, z, normals, mask, params, offsets, weights, total, soft, needs, vjp=vjp_op):
     """Gradients of z, normals and params (None where not needed) through the VJP op."""
     nz, nn, np_ = needs
-    gz, gn, gp = vjp_op(g.contiguous(), z, normals, mask, params, offsets, weights, total, soft,
+    gz, gn, gp = vjp(g.contiguous(), z, normals, mask, params, offsets, weights, total, soft,
                         nz, nn and normals is not None, np_)
     if np_ and params.dim() == 1:  # shared by the batch: the items' gradients add up
         gp = gp.sum(0)
@@ -186,7 +192,9 @@ class _Native(torch.autograd.Function):
 
     @staticmethod
     def forward(z, normals, mask, params, rec, temperature):
-        return hdao_op(z, normals, mask, params, *_recipe(rec), temperature is not None)
+        # the op's function itself: in eager the dispatcher adds nothing but, on its first
+        # call, the import of torch._dynamo (seconds); torch.func hands forward plain tensors
+        return _forward(z, normals, mask, params, *_recipe(rec), temperature is not None)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
@@ -199,11 +207,13 @@ class _Native(torch.autograd.Function):
     def backward(ctx, g):
         z, normals, mask, params = ctx.saved_tensors
         needs = (ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[3])
-        if torch.is_grad_enabled():  # create_graph: differentiate the plain loop instead
+        if torch.is_grad_enabled() and any(x is not None and x.requires_grad
+                                           for x in (z, normals, params)):
+            # create_graph: differentiate the plain loop instead
             return (*_plain_grads(ctx.rec, ctx.temperature, g, z, normals, mask, params, needs),
                     None, None)
         gz, gn, gp = _grads(g, z, normals, mask, params, *_recipe(ctx.rec),
-                            ctx.temperature is not None, needs)
+                            ctx.temperature is not None, needs, vjp=_vjp)
         return gz, gn, None, gp, None, None
 
     @staticmethod
