@@ -126,9 +126,23 @@ def _torch_call(impl, mode, pas, w, h, q):
 
     from . import _plain
 
-    if impl == "exp-bound":  # the soft kernel's exponentials alone: 16 per gather and pixel
-        x = torch.empty(16 * recipe(q, KS).n_gathers * w * h).uniform_(-30.0, 0.0)
-        return lambda: torch.exp(x)
+    if impl == "exp-bound":  # the soft kernel's exponentials alone: 16 per gather and pixel,
+        # through the kernel's own vectorised exp on one thread, in chunks that stay in cache
+        import numpy as np
+
+        from hdao_diff import _native
+
+        exp = _native.load().hdao_exp_f32
+        n, chunk = 16 * recipe(q, KS).n_gathers * w * h, 1 << 16
+        x = np.random.default_rng(0).uniform(-30.0, 0.0, chunk).astype(np.float32)
+        y = np.empty_like(x)
+
+        def bound():
+            for _ in range(-(-n // chunk)):
+                exp(x.ctypes.data, y.ctypes.data, chunk)
+            return y
+
+        return bound
     z = torch.from_numpy(scene(w, h))[None, None]
     grad = pas == "forward+backward"
     t = TEMPERATURE if mode == "soft" else None
@@ -409,10 +423,12 @@ def render(rows, lm, cfg, wall_s):
         "process (torch: includes torch.compile; JAX: lower+compile). `fresh first ms`: the "
         "first call after the imports in a process of its own (torch.compile's on-disk cache "
         "as a second process finds it; JAX: tracing and compiling under jit), and `first / "
-        "next`: that over the median of the next three calls. `exp-bound`: torch.exp over the "
-        "soft kernel's exponentials (16 per gather and pixel) alone, for scale. The plain JAX "
-        "reference is the loop unrolled under jit: slower than a hand-written plain XLA version "
-        "would be, so its JAX speed-ups flatter the kernels; compare the absolute ms. "
+        "next`: that over the median of the next three calls. `exp-bound`: the native kernel's "
+        "own vectorised exp on one thread over as many values as the soft kernel's "
+        "exponentials (16 per gather and pixel), in chunks that stay in cache, for scale. The "
+        "plain JAX reference is the loop unrolled under jit: slower than a hand-written plain "
+        "XLA version would be, so its JAX speed-ups flatter the kernels; compare the absolute "
+        "ms. "
         "`plain-ftz` (torch only): the plain reference with subnormals flushed to zero "
         "(torch.set_flush_denormal(True), in its own process), for scale: part of the kernels' "
         "speed-up is that they never form a subnormal number.",
@@ -472,8 +488,9 @@ def targets(rows, lm, cfg):
             ftz = ms(be, "plain-ftz", "soft", "forward") / fwd
             out.append(f"(for scale: over the plain reference with subnormals flushed to zero, "
                        f"torch.set_flush_denormal(True), timed in a process of its own: "
-                       f"{ftz:.1f}x; the soft forward's exponentials alone, torch.exp: "
-                       f"{bound:.1f} ms against the native {fwd:.1f} ms)")
+                       f"{ftz:.1f}x; the soft forward's exponentials alone, on one thread: "
+                       f"{bound:.1f} ms, {bound / os.cpu_count():.1f} ms over the "
+                       f"{os.cpu_count()} cores, against the native {fwd:.1f} ms)")
         for impl in KERNELS:
             f0 = ms(be, impl, "soft", "forward")
             fb = ms(be, impl, "soft", "forward+backward") / f0
