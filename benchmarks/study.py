@@ -10,8 +10,11 @@ Three measurements, each independent of the others:
 
 - fits: every scene x quality level (x with and without the normals path, on scenes that declare
   normals) is fitted with :func:`fit.solve.fit` exactly as ``hdao-fit`` does (kernel-scale
-  candidates from the projected AO radius, temperature continuation, Levenberg-Marquardt), and
-  scored in hard mode: MSE and SSIM (:func:`fit.report.metrics`) over the valid, unmasked pixels.
+  candidates from the projected AO radius, a hard-mode scan, several Levenberg-Marquardt starts
+  under a temperature continuation, a hard-mode polish), and scored in hard mode: MSE and SSIM
+  (:func:`fit.report.metrics`) over the valid, unmasked pixels; beside it the grid baseline
+  (:func:`fit.baseline.grid_search`) at the same kernel scale, so a level where both rise is the
+  operator's and one where only the fit does is the optimiser's.
 - frame time: the JAX ``jit`` forward (hard and soft) of one 1920x1080 frame per quality level and
   effect combination, on the study's own rendered buffers upsampled (nearest) to 1920x1080. The
   op has no data-dependent control flow, so the time depends on the size, quality and effects
