@@ -370,6 +370,7 @@ def test_jax_rejected_parameters_give_nan_per_item(jax):
                             temperature=0.2, kernel="compiled"), "the valid item")
 
 
+@pytest.mark.slow  # second order under XLA: long compiles
 def test_jax_second_order_runs_the_compiled_path(jax):
     """Hessians (reverse over forward and forward over reverse) equal the compiled path's."""
     z, p, n = _jax_inputs(jax, True)
