@@ -233,7 +233,7 @@ def fit_problems(
 
 
 def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, t_start):
-    from hdao_diff._params_file import save_params
+    from hdao_diff import save_params
 
     from .exr import write_json, write_text
     from .hlsl import hlsl_constants

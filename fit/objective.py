@@ -17,8 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import hdao_diff.jax as hdj
-from hdao_diff import NORMAL_PARAMS, Effects, ParameterError, from_unconstrained
-from hdao_diff._params import ACCEPT_FLOOR
+from hdao_diff import ACCEPT_FLOOR, NORMAL_PARAMS, Effects, ParameterError, from_unconstrained
 
 #: Parameter order of the fit's unconstrained vector.
 BASE_PARAMS = ("reject_radius", "accept_radius", "intensity")
