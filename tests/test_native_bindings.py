@@ -173,8 +173,9 @@ def test_torch_opcheck(torch):
     rec = _native._recipe(recipe(1, (1.0, 1.0)))
     torch.library.opcheck(_native.hdao_op, (zt.requires_grad_(), nt, mt, params, *rec, True))
     g = torch.ones_like(zt)
+    res = _native.hdao_op(zt.detach(), nt, mt, params.detach(), *rec, True)[1]
     torch.library.opcheck(_native.vjp_op, (g, zt.detach(), nt, mt, params.detach(), *rec, True,
-                                           True, True, True))
+                                           res, True, True, True))
     torch.library.opcheck(_native.jvp_op, (zt.detach(), nt, mt, params.detach(), *rec, True,
                                            torch.ones_like(zt), None, None))
 

@@ -1,9 +1,10 @@
 """The native kernel under torch: custom ops over the library's C entry points (ctypes).
 
-- `hdao_diff::hdao` (z, normals, mask, params, offsets, weights) -> ao and `hdao_diff::hdao_vjp`,
-  registered with `torch.library` (fake kernels for tracing, reverse mode through
-  `register_autograd`), so `torch.compile(fullgraph=True)` sees one opaque op and
-  `torch.library.opcheck` holds;
+- `hdao_diff::hdao` (z, normals, mask, params, offsets, weights) -> (ao, res) and
+  `hdao_diff::hdao_vjp`, which takes the forward's residual res (B, 2, H, W) instead of
+  recomputing the forward (res is not differentiable), registered with `torch.library` (fake
+  kernels for tracing, reverse mode through `register_autograd`), so
+  `torch.compile(fullgraph=True)` sees one opaque op and `torch.library.opcheck` holds;
 - in eager, an autograd.Function around the op adds forward mode (`torch.func.jvp`,
   forward_ad) through the JVP kernel, and double backward (create_graph) through the shared
   kernel's plain loop under autograd. Under torch.compile, reverse mode only.
@@ -69,17 +70,23 @@ def _mask_ptr(mask):
 
 def _forward(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | None,
             params: torch.Tensor, offsets: torch.Tensor, weights: torch.Tensor, total: float,
-            soft: bool) -> torch.Tensor:
-    """AO (B, H, W) of the prepared operands (see the module docstring)."""
+            soft: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """AO (B, H, W) of the prepared operands (see the module docstring) and the residual
+    res (B, 2, H, W) the VJP reuses."""
     lib = _dispatch.native_library(required=True)
     z, normals, params, offsets, weights = _dense(z, normals, params, offsets, weights)
     m = _mask_ptr(mask)
-    ao = torch.empty_like(z)
+    ao, res = _forward_outputs(z)
     cfg = _config(lib, z, normals, m, offsets, weights, total, soft)
-    _check(lib, _entry(lib, "forward", z.dtype)(
+    _check(lib, _entry(lib, "forward_res", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
-        _ptr(normals), _ptr(m), _ptr(params), _ptr(ao)))
-    return ao
+        _ptr(normals), _ptr(m), _ptr(params), _ptr(ao), _ptr(res)))
+    return ao, res
+
+
+def _forward_outputs(z):
+    b, h, w = z.shape
+    return torch.empty_like(z), z.new_empty((b, 2, h, w))
 
 
 hdao_op = torch.library.custom_op("hdao_diff::hdao", _forward, mutates_args=(),
@@ -88,23 +95,26 @@ hdao_op = torch.library.custom_op("hdao_diff::hdao", _forward, mutates_args=(),
 
 @hdao_op.register_fake
 def _(z, normals, mask, params, offsets, weights, total, soft):
-    return torch.empty_like(z)
+    return _forward_outputs(z)
 
 
 def _vjp(g: torch.Tensor, z: torch.Tensor, normals: torch.Tensor | None,
            mask: torch.Tensor | None, params: torch.Tensor, offsets: torch.Tensor,
-           weights: torch.Tensor, total: float, soft: bool, need_z: bool, need_normals: bool,
-           need_params: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(g_z (B, H, W), g_normals (B, 3, H, W), g_params (B, 6)) for the cotangent g (B, H, W);
-    an output not needed is an empty tensor."""
+           weights: torch.Tensor, total: float, soft: bool, res: torch.Tensor, need_z: bool,
+           need_normals: bool, need_params: bool) -> tuple[torch.Tensor, torch.Tensor,
+                                                            torch.Tensor]:
+    """(g_z (B, H, W), g_normals (B, 3, H, W), g_params (B, 6)) for the cotangent g (B, H, W),
+    reusing the forward's residual res of the same inputs; an output not needed is an empty
+    tensor."""
     lib = _dispatch.native_library(required=True)
-    g, z, normals, params, offsets, weights = _dense(g, z, normals, params, offsets, weights)
+    g, z, normals, params, offsets, weights, res = _dense(g, z, normals, params, offsets,
+                                                          weights, res)
     m = _mask_ptr(mask)
     gz, gn, gp = _vjp_outputs(z, normals, need_z, need_normals, need_params)
     cfg = _config(lib, z, normals, m, offsets, weights, total, soft)
-    _check(lib, _entry(lib, "vjp", z.dtype)(
+    _check(lib, _entry(lib, "vjp_res", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
-        _ptr(normals), _ptr(m), _ptr(params), _ptr(g), _ptr(gz) if need_z else None,
+        _ptr(normals), _ptr(m), _ptr(params), _ptr(res), _ptr(g), _ptr(gz) if need_z else None,
         _ptr(gn) if need_normals and normals is not None else None,
         _ptr(gp) if need_params else None))
     return gz, gn, gp
@@ -122,16 +132,17 @@ def _vjp_outputs(z, normals, need_z, need_normals, need_params):
 
 
 @vjp_op.register_fake
-def _(g, z, normals, mask, params, offsets, weights, total, soft, need_z, need_normals,
+def _(g, z, normals, mask, params, offsets, weights, total, soft, res, need_z, need_normals,
       need_params):
     return _vjp_outputs(z, normals, need_z, need_normals, need_params)
 
 
-def _grads(g, z, normals, mask, params, offsets, weights, total, soft, needs, vjp=vjp_op):
+def _grads(g, z, normals, mask, params, res, offsets, weights, total, soft, needs,
+           vjp=vjp_op):
     """Gradients of z, normals and params (None where not needed) through the VJP op."""
     nz, nn, np_ = needs
     gz, gn, gp = vjp(g.contiguous(), z, normals, mask, params, offsets, weights, total, soft,
-                        nz, nn and normals is not None, np_)
+                     res, nz, nn and normals is not None, np_)
     if np_ and params.dim() == 1:  # shared by the batch: the items' gradients add up
         gp = gp.sum(0)
     return (gz if nz else None, gn if nn and normals is not None else None,
@@ -140,14 +151,15 @@ def _grads(g, z, normals, mask, params, offsets, weights, total, soft, needs, vj
 
 def _setup(ctx, inputs, output):
     z, normals, mask, params, offsets, weights, total, soft = inputs
-    ctx.save_for_backward(z, normals, mask, params, offsets, weights)
+    ctx.mark_non_differentiable(output[1])
+    ctx.save_for_backward(z, normals, mask, params, output[1], offsets, weights)
     ctx.total, ctx.soft = total, soft
 
 
-def _backward(ctx, g):
-    z, normals, mask, params, offsets, weights = ctx.saved_tensors
+def _backward(ctx, g, _g_res):
+    z, normals, mask, params, res, offsets, weights = ctx.saved_tensors
     needs = (ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[3])
-    gz, gn, gp = _grads(g, z, normals, mask, params, offsets, weights, ctx.total, ctx.soft,
+    gz, gn, gp = _grads(g, z, normals, mask, params, res, offsets, weights, ctx.total, ctx.soft,
                         needs)
     return gz, gn, None, gp, None, None, None, None
 
@@ -199,28 +211,29 @@ class _Native(torch.autograd.Function):
     @staticmethod
     def setup_context(ctx, inputs, output):
         z, normals, mask, params, rec, temperature = inputs
-        ctx.save_for_backward(z, normals, mask, params)
+        ctx.mark_non_differentiable(output[1])
+        ctx.save_for_backward(z, normals, mask, params, output[1])
         ctx.save_for_forward(z, normals, mask, params)
         ctx.rec, ctx.temperature = rec, temperature
 
     @staticmethod
-    def backward(ctx, g):
-        z, normals, mask, params = ctx.saved_tensors
+    def backward(ctx, g, _g_res):
+        z, normals, mask, params, res = ctx.saved_tensors
         needs = (ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[3])
         if torch.is_grad_enabled() and any(x is not None and x.requires_grad
                                            for x in (z, normals, params)):
             # create_graph: differentiate the plain loop instead
             return (*_plain_grads(ctx.rec, ctx.temperature, g, z, normals, mask, params, needs),
                     None, None)
-        gz, gn, gp = _grads(g, z, normals, mask, params, *_recipe(ctx.rec),
+        gz, gn, gp = _grads(g, z, normals, mask, params, res, *_recipe(ctx.rec),
                             ctx.temperature is not None, needs, vjp=_vjp)
         return gz, gn, None, gp, None, None
 
     @staticmethod
     def jvp(ctx, tz, tn, _tm, tp, _rec, _t):
         z, normals, mask, params = ctx.saved_tensors
-        return jvp_op(z, normals, mask, params, *_recipe(ctx.rec), ctx.temperature is not None,
-                      tz, tn, tp)
+        return (jvp_op(z, normals, mask, params, *_recipe(ctx.rec),
+                       ctx.temperature is not None, tz, tn, tp), None)
 
 
 def _recipe(rec: Recipe):
@@ -258,8 +271,8 @@ def hdao(z, rec: Recipe, reject, accept, intensity, *, normals=None, normal_scal
     t = zero if temperature is None else torch.tensor(float(temperature), dtype=z.dtype)
     params = torch.stack([reject, accept, intensity, *extra, t])
     if torch.compiler.is_compiling():  # reverse mode only: the op's registered autograd
-        return hdao_op(z, normals, mask, params, *_recipe(rec), temperature is not None)
-    return _Native.apply(z, normals, mask, params, rec, temperature)
+        return hdao_op(z, normals, mask, params, *_recipe(rec), temperature is not None)[0]
+    return _Native.apply(z, normals, mask, params, rec, temperature)[0]
 
 
 def hdao_kernel(kernel: str | None, ops, z, rec: Recipe, reject, accept, intensity, *,
