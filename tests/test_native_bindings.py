@@ -435,3 +435,31 @@ def test_without_the_library_auto_runs_compiled():
     assert out["info"]["cpu"] == "compiled" and not out["info"]["native"]["loaded"]
     assert "did not load" in out["info"]["why"]
     assert out["err"] and "not available" in out["err"]
+
+
+def test_jax_vmapped_least_squares(jax):
+    """A vmapped Levenberg-Marquardt solve (its accept/reject step selects between two copies of
+    the linearised function, which batches the recipe operands) equals the starts solved one
+    by one, and the compiled kernel's solve."""
+    import jax.numpy as jnp
+    import optimistix as optx
+
+    import hdao_diff.jax as hdj
+
+    z = 1.0 + jax.random.uniform(jax.random.key(1), (24, 24), dtype=jnp.float64)
+    target = hdj.hdao(z, 0.3, 0.01, 1.5, kernel_scale=(1.0, 1.0), temperature=0.5)
+
+    def solve(y0, kernel):
+        def res(y, _):
+            ao = hdj.hdao(z, jnp.exp(y[0]), jnp.exp(y[1]), jnp.exp(y[2]),
+                          kernel_scale=(1.0, 1.0), temperature=0.5, kernel=kernel)
+            return (ao - target).ravel()
+
+        sol = optx.least_squares(res, optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8), y0,
+                                 max_steps=12, throw=False)
+        return sol.value
+
+    y0 = jnp.log(jnp.asarray([[0.2, 0.02, 1.0], [0.5, 0.005, 2.0]]))
+    got = jax.jit(jax.vmap(lambda y: solve(y, "native")))(y0)
+    _close(got, jnp.stack([jax.jit(lambda y: solve(y, "native"))(y) for y in y0]), "per start")
+    _close(got, jax.jit(jax.vmap(lambda y: solve(y, "compiled")))(y0), "compiled kernel")

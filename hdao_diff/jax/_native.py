@@ -265,12 +265,37 @@ def _split(x, size, b):
     return x if b is None else x.reshape(size, b, *x.shape[1:])
 
 
+def _per_item(bind, args, dims, ranks):
+    """vmap of operands the kernel takes unbatched (the recipe, an absent input's placeholder):
+    one call per item, in order. They arrive batched when a batched select picks between two
+    copies of one closure, as a vmapped solver's accept/reject step does; values may differ."""
+    if all(d is None for d, r in zip(dims, ranks, strict=True) if r is None):
+        return None
+    mapped = [i for i, d in enumerate(dims) if d is not None]
+
+    def item(xs):
+        ops = list(args)
+        for i, x in zip(mapped, xs, strict=True):
+            ops[i] = x
+        return bind(*ops)
+
+    return jax.lax.map(item, [jnp.moveaxis(args[i], dims[i], 0) for i in mapped])
+
+
 def _fwd_batch(args, dims, *, cfg):
-    ops, size, b = _merge(args, dims, _ranks(cfg))
+    ranks = _ranks(cfg)
+    out = _per_item(functools.partial(hdao_p.bind, cfg=cfg), args, dims, ranks)
+    if out is not None:
+        return out, 0
+    ops, size, b = _merge(args, dims, ranks)
     return _split(hdao_p.bind(*ops, cfg=cfg), size, b), 0
 
 
 def _vjp_batch(args, dims, *, cfg, need):
+    out = _per_item(functools.partial(vjp_p.bind, cfg=cfg, need=need), args, dims,
+                    (*_ranks(cfg), 2))
+    if out is not None:
+        return list(out), [0] * len(out)
     ops, size, b = _merge(args, dims, (*_ranks(cfg), 2))
     if ops[6].ndim == 2:  # the kernel reads a dense cotangent per item
         ops[6] = jnp.broadcast_to(ops[6], (size * (b or 1), *ops[6].shape))
@@ -282,6 +307,9 @@ def _vjp_batch(args, dims, *, cfg, need):
 def _jvp_batch(args, dims, *, cfg, has_t):
     t_ranks = tuple(r if h else None for r, h in zip(_T_RANKS, has_t, strict=True))
     ranks = (*_ranks(cfg), *t_ranks)
+    out = _per_item(functools.partial(jvp_p.bind, cfg=cfg, has_t=has_t), args, dims, ranks)
+    if out is not None:
+        return out, 0
     if any(d is not None for d in dims[:6]):
         ops, size, b = _merge(args, dims, ranks)
         return _split(jvp_p.bind(*ops, cfg=cfg, has_t=has_t), size, b), 0
