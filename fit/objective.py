@@ -26,11 +26,6 @@ BASE_PARAMS = ("reject_radius", "accept_radius", "intensity")
 #: where every ray agreed (var 0) would get infinite weight.
 VAR_FLOOR = 1e-4
 
-#: The kernel of the soft residuals: the native kernel's batching rule rejects the vmapped
-#: Levenberg-Marquardt solve (INVALID_ARGUMENT on its offsets; a vmapped Gauss-Newton solve and
-#: every vmapped forward, JVP and VJP pass), so the solver's residuals name the compiled one.
-SOFT_KERNEL = "compiled"
-
 #: What the error compares: AO itself, or AO after the sRGB transfer (what a viewer sees).
 LOSSES = ("linear", "srgb")
 
@@ -247,7 +242,7 @@ def residuals(
     temp = accept_temperature_floor(temperature, p, noise)
     out = []
     for t in targets:
-        ao = view_ao(t, p, kernel_scale, quality, temp, SOFT_KERNEL)
+        ao = view_ao(t, p, kernel_scale, quality, temp)
         scale = 1.0 / jnp.sqrt(jnp.sum(t.counted) * len(targets))
         err = encode(ao, loss) - encode(t.ao, loss)
         out.append((err * jnp.sqrt(t.weight) * scale).reshape(-1))
