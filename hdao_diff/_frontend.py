@@ -35,18 +35,18 @@ def prepare(ops, lead: tuple[str, ...], channel: bool, z, reject_radius, accept_
     h, w = z.shape[-2:]
     t = ops.temperature(temperature, z)
     rec = recipe(quality, check_kernel_scale(kernel_scale, w, h))
-    par = [ops.scalar(n, v, z) for n, v in (("reject_radius", reject_radius),
-                                           ("accept_radius", accept_radius),
-                                           ("intensity", intensity))]
-    n = ns = ang = None
+    named = {n: ops.scalar(n, v, z) for n, v in (("reject_radius", reject_radius),
+                                                ("accept_radius", accept_radius),
+                                                ("intensity", intensity))}
+    n = None
     if normals is not None:
         check_array("normals", normals, ops)
         image_size("normals", tuple(normals.shape), lead, 3)
         same_size("normals", (*normals.shape[:k], *normals.shape[-2:]), "z",
                   (*z.shape[:k], h, w))
         n = ops.no_nan("normals", ops.float_input("normals", normals, z.dtype), finite=True)
-        ns = ops.scalar("normal_scale", normal_scale, z)
-        ang = ops.scalar("accept_angle", accept_angle, z)
+        named["normal_scale"] = ops.scalar("normal_scale", normal_scale, z)
+        named["accept_angle"] = ops.scalar("accept_angle", accept_angle, z)
     m = None
     if mask is not None:
         check_array("mask", mask, ops)
@@ -55,5 +55,8 @@ def prepare(ops, lead: tuple[str, ...], channel: bool, z, reject_radius, accept_
         check_bool("mask", ops.kind(mask), mask.dtype)
         m = ops.on_device(mask[..., 0, :, :] if channel else mask, z)
     zk = z[..., 0, :, :] if channel else z
-    return Prepared((zk, rec, *par), dict(normals=n, normal_scale=ns, accept_angle=ang, mask=m,
-                                          temperature=t))
+    c = ops.checked({**named, "temperature": t})  # traced values: one run-time check of all
+    par = (c["reject_radius"], c["accept_radius"], c["intensity"])
+    return Prepared((zk, rec, *par), dict(normals=n, normal_scale=c.get("normal_scale"),
+                                          accept_angle=c.get("accept_angle"), mask=m,
+                                          temperature=c["temperature"]))

@@ -97,17 +97,31 @@ def scalar(name: str, v, like):
             raise ParameterError(f"{name}: expected a real number, got {v!r}") from None
         check_param_value(name, f)
         return jnp.asarray(v, dtype=like.dtype).reshape(())
-    a = jnp.asarray(v, dtype=like.dtype).reshape(())
-    return eqx.error_if(a, ~in_range(name, a), f"{name}: expected {RANGES[name][3]} (finite)")
+    return jnp.asarray(v, dtype=like.dtype).reshape(())  # traced: range checked in `checked`
 
 
 def temperature(value, like):
-    """None, a float > 0, or (unlike torch) a traced scalar, checked at run time under jit: a
-    temperature schedule then reuses one compiled function."""
+    """None, a float > 0, or (unlike torch) a traced scalar, checked at run time under jit (in
+    `checked`): a temperature schedule then reuses one compiled function."""
     if not is_traced(value):
         return check_temperature(value)
-    t = jnp.asarray(value, dtype=like.dtype)
-    return eqx.error_if(t, ~(jnp.isfinite(t) & (t > 0)), "temperature: expected a finite value > 0")
+    return jnp.asarray(value, dtype=like.dtype)
+
+
+def checked(named: dict) -> dict:
+    """The parameters (name -> value from `scalar` / `temperature`), the traced ones behind one
+    run-time range check of them all (one `eqx.branched_error_if`: a check each costs a trace
+    each), whose message names the first bad parameter and its range. Concrete values were
+    checked when converted."""
+    traced = {n: v for n, v in named.items() if is_traced(v)}
+    if not traced:
+        return named
+    ok = [jnp.isfinite(v) & (v > 0) if n == "temperature" else in_range(n, v)
+          for n, v in traced.items()]
+    bad = ~jnp.stack(ok)
+    msgs = [f"{n}: expected " + ("a finite value > 0" if n == "temperature"
+                                 else f"{RANGES[n][3]} (finite)") for n in traced]
+    return {**named, **eqx.branched_error_if(traced, bad.any(), jnp.argmax(bad), msgs)}
 
 
 def on_device(x, like):

@@ -110,6 +110,11 @@ def scalar(name: str, v, like: torch.Tensor) -> torch.Tensor:
     return torch.as_tensor(check_param_value(name, v), dtype=like.dtype, device=like.device)
 
 
+def checked(named: dict) -> dict:
+    """The parameters (name -> value) as they are: `scalar` and `temperature` checked them."""
+    return named
+
+
 # --- what the shared checks and module code ask of a backend (`_checks`, `_module_config`) -----
 
 ARRAY = "a torch.Tensor"
