@@ -296,7 +296,8 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
     echo(table(rows))
     echo(f"kernel scale {ks[0]:g} x {ks[1]:g} at {w}x{h} (searched "
          f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {r.solver_result}")
-    vs_grid = f", {m_f['mse'] / m_g['mse']:.4f}x the grid's" if g is not None else ""
+    key = "mse_srgb" if r.loss == "srgb" else "mse"  # the grid against the fit in its loss
+    vs_grid = f", {m_f[key] / m_g[key]:.4f}x the grid's {r.loss} error" if g is not None else ""
     echo(f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
          f"{m_f['mse'] / m_d['mse']:.2f}x{vs_grid} (loss {r.loss}); wrote {out}/params.json, "
          "hdao_constants.hlsl, report.png")
@@ -305,12 +306,17 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
 
 
 def _summary(summary) -> str:
-    lines = ["| scene | MSE default | MSE fitted | ratio | MSE grid | kernel scale |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| scene | loss | MSE default | MSE fitted | MSE grid | fitted/grid | evaluations "
+             "(fit / grid) | seconds (fit / grid) | kernel scale |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for label, params, _ in summary:
-        grid = f"{params['mse_grid']:.6f}" if "mse_grid" in params else "-"
-        lines.append(f"| {label} | {params['mse_default']:.6f} | {params['mse_fitted']:.6f} | "
-                     f"{params['mse_fitted'] / params['mse_default']:.2f}x | {grid} | "
+        has = "mse_grid" in params
+        grid = f"{params['mse_grid']:.6f}" if has else "-"
+        ratio = f"{params['mse_fitted'] / params['mse_grid']:.4f}" if has else "-"
+        evals = f"{params['evaluations']} / {params['evaluations_grid'] if has else '-'}"
+        secs = f"{params['seconds']:.1f} / " + (f"{params['seconds_grid']:.1f}" if has else "-")
+        lines.append(f"| {label} | {params['loss']} | {params['mse_default']:.6f} | "
+                     f"{params['mse_fitted']:.6f} | {grid} | {ratio} | {evals} | {secs} | "
                      f"{params['kernel_scale'][0]:g} |")
     return "\n".join(lines) + "\n"
 
