@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+import OpenEXR  # at import: a Ctrl-C must never land in its first, lazy import
 
 from hdao_diff import atomic_path
 
@@ -78,8 +79,6 @@ def write_exr(
 
     ``compression`` is ``"zip"`` (default, lossless), ``"piz"`` or ``"none"``.
     """
-    import OpenEXR
-
     modes = {
         "zip": OpenEXR.ZIP_COMPRESSION,
         "piz": OpenEXR.PIZ_COMPRESSION,
@@ -102,8 +101,6 @@ def read_exr(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     Raises :class:`EXRError` (a ``ValueError``) naming the path when the file is missing,
     not an EXR, corrupt or truncated, or has no channels.
     """
-    import OpenEXR
-
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise EXRError(path, "no such file")
