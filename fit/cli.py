@@ -346,7 +346,7 @@ def _persistent_jax_cache(path: str) -> Iterator[None]:
     keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
     saved = {k: getattr(jax.config, k) for k in keys}
     jax.config.update(keys[0], os.path.abspath(path))
-    jax.config.update(keys[1], 1.0)
+    jax.config.update(keys[1], 0.0)  # the solver is many small compiles: keep them all
     try:
         yield
     finally:
