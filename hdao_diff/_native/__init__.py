@@ -175,15 +175,23 @@ def config(rec: Recipe, h: int, w: int, *, normals: bool = False, mask: bool = F
         raise ShapeError(f"h, w: expected an image of at least 1x1 texels, got ({h}, {w})")
     offsets = np.ascontiguousarray(rec.gathers, dtype=np.int32).reshape(-1, 2)
     weights = np.ascontiguousarray(rec.weights, dtype=np.float64).reshape(-1, 4)
-    k = Effects(normals=normals).normalisation
-    s = Config(
-        h=h, w=w, n_gathers=offsets.shape[0],
-        offsets=offsets.ctypes.data, weights=weights.ctypes.data, lanes=_LANES.ctypes.data,
-        normal_pairs=_PAIRS.ctypes.data, norm=k * rec.total, accept_floor=ACCEPT_FLOOR,
+    s = make_config(h, w, offsets.shape[0], offsets.ctypes.data, weights.ctypes.data, rec.total,
+                    normals=normals, mask=mask, soft=soft, n_threads=n_threads)
+    return NativeConfig(s, h, w, normals, mask, soft, (offsets, weights))
+
+
+def make_config(h: int, w: int, n_gathers: int, offsets: int, weights: int, total: float, *,
+                normals: bool, mask: bool, soft: bool, n_threads: int) -> Config:
+    """The hdao_config struct for a recipe at the addresses `offsets` ((G, 2) int32) and
+    `weights` ((G, 4) float64), which the caller keeps alive; the tables the core shares
+    (lanes, normal pairs, soft-test floors) filled in here, once for every binding."""
+    return Config(
+        h=h, w=w, n_gathers=n_gathers, offsets=offsets, weights=weights,
+        lanes=_LANES.ctypes.data, normal_pairs=_PAIRS.ctypes.data,
+        norm=Effects(normals=normals).normalisation * total, accept_floor=ACCEPT_FLOOR,
         angle_floor=ANGLE_FLOOR, gate_centre=GATE_CENTRE, has_normals=int(normals),
         has_mask=int(mask), soft=int(soft), n_threads=int(n_threads),
     )
-    return NativeConfig(s, h, w, normals, mask, soft, (offsets, weights))
 
 
 def params_vector(reject_radius, accept_radius, intensity, normal_scale=0.0, accept_angle=0.0,

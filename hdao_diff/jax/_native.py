@@ -32,6 +32,7 @@ from .. import _dispatch, _kernel
 from .._dispatch import KernelUnavailableError
 from .._effects import Effects
 from .._errors import HDAOError, ShapeError
+from .._native import NPARAM
 from .._params import ACCEPT_FLOOR, ANGLE_FLOOR, GATE_CENTRE
 from .._pattern import LANES, NORMAL_PAIRS
 from . import _gathers, _ops
@@ -53,7 +54,7 @@ def _ranks(cfg: Config):
 
 
 _T_RANKS = (3, 4, 2)  # t_z (K, H, W), t_normals (K, 3, H, W), t_params (K, NPARAM)
-NPARAM = 6
+
 
 hdao_p = Primitive("hdao_native")
 jvp_p = Primitive("hdao_native_jvp")

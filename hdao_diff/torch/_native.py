@@ -22,30 +22,19 @@ import ctypes
 import torch
 
 from .. import _dispatch, _kernel
-from .._effects import Effects
-from .._native import _check
-from .._params import ACCEPT_FLOOR, ANGLE_FLOOR, GATE_CENTRE
-from .._pattern import LANES, NORMAL_PAIRS, Recipe
+from .._native import NPARAM, _check, make_config
+from .._pattern import Recipe
 from . import _ops
-
-NPARAM = 6
-_LANES = torch.tensor(LANES, dtype=torch.int32)
-_PAIRS = torch.tensor(NORMAL_PAIRS, dtype=torch.int32)
 
 
 def _ptr(t: torch.Tensor | None) -> int | None:
     return None if t is None else t.data_ptr()
 
 
-def _config(lib, z, normals, mask, offsets, weights, total: float, soft: bool):
-    k = Effects(normals=normals is not None).normalisation
-    return lib.hdao_config(
-        h=z.shape[-2], w=z.shape[-1], n_gathers=offsets.shape[0],
-        offsets=_ptr(offsets), weights=_ptr(weights), lanes=_ptr(_LANES),
-        normal_pairs=_ptr(_PAIRS), norm=k * total, accept_floor=ACCEPT_FLOOR,
-        angle_floor=ANGLE_FLOOR, gate_centre=GATE_CENTRE, has_normals=int(normals is not None),
-        has_mask=int(mask is not None), soft=int(soft), n_threads=torch.get_num_threads(),
-    )
+def _config(z, normals, mask, offsets, weights, total: float, soft: bool):
+    return make_config(z.shape[-2], z.shape[-1], offsets.shape[0], _ptr(offsets), _ptr(weights),
+                       total, normals=normals is not None, mask=mask is not None, soft=soft,
+                       n_threads=torch.get_num_threads())
 
 
 def _strides(lib, z, normals, mask, params):
@@ -77,7 +66,7 @@ def _forward(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor |
     z, normals, params, offsets, weights = _dense(z, normals, params, offsets, weights)
     m = _mask_ptr(mask)
     ao, res = _forward_outputs(z)
-    cfg = _config(lib, z, normals, m, offsets, weights, total, soft)
+    cfg = _config(z, normals, m, offsets, weights, total, soft)
     _check(lib, _entry(lib, "forward_res", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
         _ptr(normals), _ptr(m), _ptr(params), _ptr(ao), _ptr(res)))
@@ -111,7 +100,7 @@ def _vjp(g: torch.Tensor, z: torch.Tensor, normals: torch.Tensor | None,
                                                           weights, res)
     m = _mask_ptr(mask)
     gz, gn, gp = _vjp_outputs(z, normals, need_z, need_normals, need_params)
-    cfg = _config(lib, z, normals, m, offsets, weights, total, soft)
+    cfg = _config(z, normals, m, offsets, weights, total, soft)
     _check(lib, _entry(lib, "vjp_res", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
         _ptr(normals), _ptr(m), _ptr(params), _ptr(res), _ptr(g), _ptr(gz) if need_z else None,
@@ -185,7 +174,7 @@ def jvp_op(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | N
     ts = lib.hdao_strides(z=hw if tz is not None and tz.dim() == 3 else 0,
                           normals=3 * hw if tn is not None and tn.dim() == 4 else 0, mask=0,
                           params=NPARAM if tp is not None and tp.dim() == 2 else 0)
-    cfg = _config(lib, z, normals, m, offsets, weights, total, soft)
+    cfg = _config(z, normals, m, offsets, weights, total, soft)
     _check(lib, _entry(lib, "jvp", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
         _ptr(normals), _ptr(m), _ptr(params), 1, ts, _ptr(tz), _ptr(tn), _ptr(tp), None,
