@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cosine_directions", "pixel_positions", "stream", "uniforms", "unit"]
+__all__ = ["cosine_directions", "hashes", "pixel_positions", "stream", "uniforms", "unit"]
 
 _M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
 
@@ -29,9 +29,14 @@ def stream(seed: int, view: int) -> np.uint64:
     return _splitmix64(_splitmix64(key))[0]
 
 
-def uniforms(stream: np.uint64, ray_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def hashes(stream: np.uint64, counter: np.ndarray) -> np.ndarray:
+    """uint64 hash of each counter under a stream key: SplitMix64 of ``counter + stream``."""
     with np.errstate(over="ignore"):
-        h = _splitmix64(ray_index.astype(np.uint64) + stream)
+        return _splitmix64(np.asarray(counter).astype(np.uint64) + np.uint64(stream))
+
+
+def uniforms(stream: np.uint64, ray_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    h = hashes(stream, ray_index)
     scale = np.float32(2.0**-24)
     u1 = (h >> np.uint64(40)).astype(np.float32) * scale
     u2 = ((h >> np.uint64(16)) & np.uint64(0xFFFFFF)).astype(np.float32) * scale
