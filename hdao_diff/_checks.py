@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from ._errors import DTypeError, ShapeError
+import math
+
+import numpy as np
+
+from ._errors import DTypeError, ParameterError, ShapeError
 
 # dtype kinds as NumPy spells them: f float, i/u integer, c complex, b bool.
 _KIND_NAMES = {"i": "an integer", "u": "an unsigned integer", "c": "a complex", "b": "a bool"}
@@ -50,6 +54,28 @@ def same_size(name: str, shape: tuple[int, ...], ref_name: str, ref: tuple[int, 
 def compute_dtype_name(dtype_name: str) -> str:
     """float64 stays float64; every other float (float16, bfloat16, float32) computes in float32."""
     return "float64" if dtype_name == "float64" else "float32"
+
+
+def compute_value(name: str, value: float, dtype_name: str) -> float:
+    """A concrete parameter as the kernel computes with it: `value` rounded to the compute
+    dtype. A finite value that overflows there (to inf), or a nonzero one that underflows (to
+    0), is a ParameterError: the range checks then run on what the kernel will see."""
+    with np.errstate(over="ignore", under="ignore"):
+        cast = float(np.asarray(value, dtype=dtype_name))
+    info = np.finfo(dtype_name)
+    if math.isfinite(value) and not math.isfinite(cast):
+        raise ParameterError(f"{name}: {value!r} overflows {dtype_name}, the dtype the kernel "
+                             f"computes in (largest {float(info.max):.4g})")
+    if value != 0 and cast == 0:
+        raise ParameterError(f"{name}: {value!r} underflows {dtype_name}, the dtype the kernel "
+                             f"computes in, to 0 (smallest {float(info.smallest_subnormal):.4g})")
+    return cast
+
+
+def representable(xp, value, cast):
+    """Element-wise: `cast` (`value` in the compute dtype) neither overflowed nor underflowed
+    (`compute_value`'s test, for traced values)."""
+    return ~((xp.isfinite(value) & ~xp.isfinite(cast)) | ((value != 0) & (cast == 0)))
 
 
 def bad_values(xp, a, finite: bool):

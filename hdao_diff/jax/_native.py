@@ -18,6 +18,7 @@ clear error asks for kernel='compiled').
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -478,5 +479,9 @@ def hdao_kernel(kernel: str | None, ops, z, rec, reject, accept, intensity, *,
         which = "compiled"
     if which == "native":
         return hdao(z, rec, reject, accept, intensity, **kw)
+    if which == "plain":
+        # Python floats are weak types: NumPy float64 weights would promote a float32 image's
+        # result to float64 when x64 is on
+        rec = dataclasses.replace(rec, weights=rec.weights.tolist())
     return _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
                                gather_loop=gather_loop if which == "compiled" else None, **kw)

@@ -3,12 +3,14 @@ conversions and checks (eager errors, `eqx.error_if` under jit) the operator and
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import bad_values, check_float, compute_dtype_name
+from .._checks import bad_values, check_float, compute_dtype_name, compute_value, representable
 from .._errors import NonFiniteError, ParameterError, ShapeError
 from .._params import RANGES, check_param_value, check_temperature, in_range
 
@@ -87,41 +89,69 @@ def no_nan(name: str, a, finite: bool = False):
     return a
 
 
+class Traced(NamedTuple):
+    """A traced parameter: as given, and cast to the compute dtype (what the kernel takes);
+    `checked` tests the cast value, and that the cast neither overflowed nor underflowed."""
+
+    given: jax.Array
+    cast: jax.Array
+
+
+def _traced(v, like) -> Traced:
+    given = jnp.asarray(v)
+    if not jnp.issubdtype(given.dtype, jnp.floating):
+        given = given.astype(like.dtype)
+    return Traced(given.reshape(()), given.astype(like.dtype).reshape(()))
+
+
 def scalar(name: str, v, like):
+    """A parameter as a 0-d array of the compute dtype. A concrete value (also one closed over
+    under jit) is checked now, as the compute dtype holds it; a traced one in `checked`."""
     if hasattr(v, "shape") and np.size(v) != 1:
         raise ShapeError(f"{name}: expected a float or a 0-d array, got shape {np.shape(v)}")
-    if not is_traced(v):  # a concrete value (also one closed over under jit): check it now
-        try:
-            f = float(np.asarray(v))
-        except (TypeError, ValueError):
-            raise ParameterError(f"{name}: expected a real number, got {v!r}") from None
-        check_param_value(name, f)
-        return jnp.asarray(v, dtype=like.dtype).reshape(())
-    return jnp.asarray(v, dtype=like.dtype).reshape(())  # traced: range checked in `checked`
+    if is_traced(v):
+        return _traced(v, like)
+    try:
+        f = float(np.asarray(v))
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name}: expected a real number, got {v!r}") from None
+    f = check_param_value(name, compute_value(name, f, str(like.dtype)))
+    return jnp.asarray(f, dtype=like.dtype).reshape(())
 
 
 def temperature(value, like):
     """None, a float > 0, or (unlike torch) a traced scalar, checked at run time under jit (in
-    `checked`): a temperature schedule then reuses one compiled function."""
-    if not is_traced(value):
-        return check_temperature(value)
-    return jnp.asarray(value, dtype=like.dtype)
+    `checked`): a temperature schedule then reuses one compiled function. A concrete value is
+    checked as the compute dtype holds it."""
+    if is_traced(value):
+        return _traced(value, like)
+    t = check_temperature(value)
+    return None if t is None else check_temperature(compute_value("temperature", t,
+                                                                  str(like.dtype)))
 
 
 def checked(named: dict) -> dict:
     """The parameters (name -> value from `scalar` / `temperature`), the traced ones behind one
-    run-time range check of them all (one `eqx.branched_error_if`: a check each costs a trace
-    each), whose message names the first bad parameter and its range. Concrete values were
-    checked when converted."""
-    traced = {n: v for n, v in named.items() if is_traced(v)}
+    run-time check of them all (one `eqx.branched_error_if`: a check each costs a trace each),
+    whose message names the first bad parameter: one whose cast to the compute dtype overflowed
+    or underflowed, or whose cast value is out of its range. Concrete values were checked when
+    converted."""
+    traced = {n: v for n, v in named.items() if isinstance(v, Traced)}
     if not traced:
         return named
-    ok = [jnp.isfinite(v) & (v > 0) if n == "temperature" else in_range(n, v)
-          for n, v in traced.items()]
+    ok, msgs = [], []
+    for n, v in traced.items():
+        dt = v.cast.dtype
+        ok.append(representable(jnp, v.given, v.cast))
+        msgs.append(f"{n}: the value overflows or underflows {dt}, the dtype the kernel "
+                    "computes in")
+        ok.append(jnp.isfinite(v.cast) & (v.cast > 0) if n == "temperature"
+                  else in_range(n, v.cast))
+        msgs.append(f"{n}: expected " + ("a finite value > 0" if n == "temperature"
+                                         else f"{RANGES[n][3]} (finite)"))
     bad = ~jnp.stack(ok)
-    msgs = [f"{n}: expected " + ("a finite value > 0" if n == "temperature"
-                                 else f"{RANGES[n][3]} (finite)") for n in traced]
-    return {**named, **eqx.branched_error_if(traced, bad.any(), jnp.argmax(bad), msgs)}
+    casts = {n: v.cast for n, v in traced.items()}
+    return {**named, **eqx.branched_error_if(casts, bad.any(), jnp.argmax(bad), msgs)}
 
 
 def on_device(x, like):
