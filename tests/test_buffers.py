@@ -23,15 +23,6 @@ KS = (1.0, 1.0)
 TRUE = {"reject_radius": 0.3, "accept_radius": 0.003, "intensity": 2.5}
 
 
-def _encode(z: np.ndarray, kind: str) -> np.ndarray:
-    """Camera Z -> depth buffer; sky (+inf) -> the far-plane clear value."""
-    if kind == "linear":
-        return z
-    q = FAR / (FAR - NEAR)
-    d = np.where(np.isfinite(z), q * (1.0 - NEAR / np.where(np.isfinite(z), z, 1.0)), 1.0)
-    return d if kind == "hardware" else 1.0 - d
-
-
 def _scene(h=24, w=24):
     z = scenes.sphere_on_floor(h, w)
     z[:2, :5] = np.inf  # some sky
@@ -63,7 +54,7 @@ def test_own_buffer_fit_all_encodings(tmp_path, kind):
     mask[:, -4:] = False
     ao = _reference(z, n if with_extras else None, mask if with_extras else None)
     # the buffer holds what an engine stores: float32 depth in the chosen encoding
-    d = _write(tmp_path, "depth", Z=_encode(z, kind))
+    d = _write(tmp_path, "depth", Z=scenes.encode_depth(z, kind, NEAR, FAR))
     r = _write(tmp_path, "ref", AO=ao)
     kw = {}
     if with_extras:
@@ -81,7 +72,7 @@ def test_own_buffer_fit_all_encodings(tmp_path, kind):
 
 def test_channel_fallbacks_and_sky(tmp_path):
     z, n = _scene()
-    d = _write(tmp_path, "d", Y=_encode(z, "reversed"))
+    d = _write(tmp_path, "d", Y=scenes.encode_depth(z, "reversed", NEAR, FAR))
     r = _write(tmp_path, "r", R=_reference(z))
     nn = _write(tmp_path, "n", R=n[0], G=n[1], B=n[2])
     t = load_view(d, r, normals=nn, depth_kind="reversed", near=NEAR, far=FAR)

@@ -1,7 +1,7 @@
 """Both backends, float64, against the independent NumPy reference (tests/helpers/reference.py).
 
-Hard mode must agree to 1e-12 (the same values up to summation-order ulps), soft mode to 1e-10.
-Reference results are cached per case; cases share a small pool of image shapes.
+Hard mode must agree to summation-order ulps, soft mode a little less closely (the tolerances of
+tests/helpers/compare.py). The cases and their cached references are tests/helpers/cases.py's.
 """
 
 from __future__ import annotations
@@ -12,157 +12,14 @@ import numpy as np
 import pytest
 
 from tests.helpers import reference as ref
-from tests.helpers import scenes
+from tests.helpers.cases import CASES, INT, TRIVIAL, A, R, scene
+from tests.helpers.cases import case_inputs as _inputs
+from tests.helpers.cases import case_kwargs as _kwargs
+from tests.helpers.cases import case_reference as reference
+from tests.helpers.compare import check_ao as _check
 
-HARD_ATOL = 1e-12
-SOFT_ATOL = 1e-10
-R, A, INT = 0.07, 0.00312, 2.14
-
-# --------------------------------------------------------------------------------------------
-# Scenes (fixed pool of shapes: (9, 13), (17, 11), (16, 21)).
-
-
-@functools.cache
-def scene(name: str):
-    """name -> (z, normals, mask), numpy float64 / bool; normals and mask always provided."""
-    if name == "rand_a":  # 17 x 11, sky blobs (corner, last column, inner pixels)
-        z = scenes.add_sky(scenes.random_field(17, 11, seed=1), "blobs")
-    elif name == "rand_b":  # 9 x 13, sky on the right border column
-        z = scenes.add_sky(scenes.random_field(9, 13, seed=2), "column")
-    elif name == "rand_c":  # 16 x 21, sky in the top rows
-        z = scenes.add_sky(scenes.random_field(16, 21, seed=3), "top")
-    elif name == "rand_d":  # 17 x 11, no sky, rougher
-        z = scenes.random_field(17, 11, seed=6, noise_amp=0.05)
-    elif name == "rand_e":  # 17 x 11, sky corner
-        z = scenes.add_sky(scenes.random_field(17, 11, seed=7), "corner")
-    elif name == "sphere":  # 16 x 21
-        z = scenes.sphere_on_floor(16, 21)
-    elif name == "crease":  # 9 x 13
-        z = scenes.v_crease(9, 13, 3.0, 0.0137, 5)
-    elif name == "step":  # 16 x 21, a step of 0.04 (inside the radii) and a slot
-        z = scenes.step_edge(16, 21, 3.0, 2.96, 10)
-        z[:, 4] = 3.03
-    elif name == "slanted_sky":  # 17 x 11, slanted plane with a sky corner: border effects
-        z = scenes.add_sky(scenes.slanted_plane(17, 11, 2.0, -0.021, 0.013), "corner")
-    elif name == "quant":  # 16 x 21, quantised depths / discrete normals
-        z, n = scenes.quantised_scene(16, 21, seed=8)
-        return z, n, scenes.random_mask(16, 21, seed=8)
-    else:
-        raise KeyError(name)
-    h, w = z.shape
-    seed = sum(map(ord, name))
-    if name in ("sphere", "crease", "slanted_sky"):
-        n = scenes.normals_from_depth(z)
-        n[:, : h // 2] += 0.3 * np.random.default_rng(seed).standard_normal((3, h // 2, w))
-    else:
-        n = scenes.flat_and_rough_normals(h, w, seed=seed)
-    return z, n, scenes.random_mask(h, w, seed=seed)
-
-
-# case: (scene, quality, kernel_scale, normals?, mask?, temperature, extra params)
-CASES: dict[str, tuple] = {}
-
-
-def _case(name, sc, quality, ks, normals=False, mask=False, temperature=None, **params):
-    CASES[name] = (sc, quality, ks, normals, mask, temperature, tuple(sorted(params.items())))
-
-
-# every quality
-for _q in (1, 2, 3, 4):
-    _case(f"q{_q}", "rand_a", _q, (1.0, 1.0))
-# kernel scales: rounding to 0, duplicate texels, exact halves, anisotropic, beyond the image
-_case("ks0.1", "rand_b", 4, (0.1, 0.1))
-_case("ks0.4x0.3", "rand_b", 4, (0.4, 0.3))
-_case("ks0.5", "rand_b", 3, (0.5, 0.5))
-_case("ks1.5x0.7", "rand_b", 4, (1.5, 0.7))
-_case("ks3x2.5_clamp", "rand_b", 4, (3.0, 2.5))
-_case("ks_default", "rand_b", 4, None)
-_case("ks0.7x1.3_q2", "rand_e", 2, (0.7, 1.3))
-# normals and mask
-_case("normals_q3", "rand_c", 3, (1.0, 1.0), normals=True)
-_case("mask_q3", "rand_c", 3, (1.0, 1.0), mask=True)
-_case("normals_mask_q3", "rand_c", 3, (1.0, 1.0), normals=True, mask=True)
-_case("normals_q1", "rand_a", 1, (1.0, 1.0), normals=True, normal_scale=0.05)
-_case("normals_mask_ks1.5x0.7", "rand_b", 4, (1.5, 0.7), normals=True, mask=True)
-_case("normals_ks0.4x0.3", "rand_d", 4, (0.4, 0.3), normals=True, accept_angle=0.9)
-# shaped scenes and parameters
-_case("sphere_q4", "sphere", 4, (1.0, 1.0))
-_case("sphere_normals_q4", "sphere", 4, (1.0, 1.0), normals=True)
-_case("crease_q2", "crease", 2, (1.0, 1.0), intensity=1.0)
-_case("crease_normals_q1", "crease", 1, (2.0, 1.0), normals=True)
-_case("step_q4", "step", 4, (1.0, 1.0), intensity=1.0)
-_case("slanted_sky_q4", "slanted_sky", 4, (1.0, 1.0), normals=True, mask=True)
-_case("clip_q3", "rand_c", 3, (1.0, 1.0), intensity=8.0)
-_case("wide_radii_q2", "rand_d", 2, (1.0, 1.0), reject_radius=0.3, accept_radius=0.0)
-_case(
-    "accept_ge_reject",
-    "rand_d",
-    2,
-    (1.0, 1.0),
-    normals=True,
-    reject_radius=0.01,
-    accept_radius=0.02,
-)
-_case(
-    "quant_normals_mask",
-    "quant",
-    3,
-    (1.0, 1.0),
-    normals=True,
-    mask=True,
-    reject_radius=0.045,
-    accept_radius=0.005,
-)
-# soft mode
-_case("soft_q2_T0.5", "rand_a", 2, (1.0, 1.0), temperature=0.5)
-_case("soft_q4_T0.1_nm", "rand_c", 4, (1.0, 1.0), normals=True, mask=True, temperature=0.1)
-_case("soft_q4_T0.05_n_ks", "rand_b", 4, (1.5, 0.7), normals=True, temperature=0.05)
-_case("soft_q1_T2_acc0", "rand_e", 1, (1.0, 1.0), temperature=2.0, accept_radius=0.0)
-_case("soft_q3_T0.3_sphere", "sphere", 3, (0.4, 0.3), normals=True, temperature=0.3)
-_case(
-    "soft_quant_T0.01",
-    "quant",
-    3,
-    (1.0, 1.0),
-    normals=True,
-    temperature=0.01,
-    reject_radius=0.045,
-    accept_radius=0.005,
-)
-
-# Cases whose reference must be non-trivial (some occlusion, not all clipped), so that agreement
-# means something.
-TRIVIAL = {"accept_ge_reject"}
-
-
-def _kwargs(case: str) -> dict:
-    sc, quality, ks, normals, mask, temperature, params = CASES[case]
-    kw = dict(
-        reject_radius=R,
-        accept_radius=A,
-        intensity=INT,
-        quality=quality,
-        kernel_scale=ks,
-        temperature=temperature,
-    )
-    kw.update(dict(params))
-    return kw
-
-
-@functools.cache
-def reference(case: str) -> np.ndarray:
-    sc, _, _, normals, mask, _, _ = CASES[case]
-    z, n, m = scene(sc)
-    return ref.reference_hdao(
-        z, normals=n if normals else None, mask=m if mask else None, **_kwargs(case)
-    )
-
-
-def _inputs(case: str):
-    sc, _, _, normals, mask, _, _ = CASES[case]
-    z, n, m = scene(sc)
-    return z, (n if normals else None), (m if mask else None)
-
+# tests/test_native.py reads CASES, _kwargs, _inputs, reference, _check and ref from here.
+__all__ = ["CASES", "_check", "_inputs", "_kwargs", "ref", "reference"]
 
 # --------------------------------------------------------------------------------------------
 # Backends
@@ -202,24 +59,6 @@ def run_jax(hdj, z, normals=None, mask=None, **kw) -> np.ndarray:
     return np.asarray(out)
 
 
-def _check(out: np.ndarray, expected: np.ndarray, soft: bool, what: str = ""):
-    atol = SOFT_ATOL if soft else HARD_ATOL
-    assert out.shape == expected.shape
-    assert np.all(np.isfinite(out)), what
-    err = np.abs(out - expected)
-    if err.max() > atol:
-        idx = np.unravel_index(int(np.argmax(err)), err.shape)
-        bad = np.argwhere(err > atol)
-        pytest.fail(
-            f"{what}: {len(bad)} pixels differ by > {atol}; worst at {tuple(map(int, idx))}: "
-            f"backend {out[idx]!r} vs reference {expected[idx]!r}; first few: "
-            + ", ".join(
-                f"{tuple(map(int, p))}: {out[tuple(p)]!r} vs {expected[tuple(p)]!r}"
-                for p in bad[:5]
-            )
-        )
-
-
 _PARAMS = [
     pytest.param(backend, case, id=f"{backend}-{case}", marks=pytest.mark.xdist_group(case))
     for case in CASES
@@ -248,22 +87,9 @@ def test_backend_matches_reference(backend, case, request):
 
 BATCH_SCENES = ("rand_a", "rand_d", "rand_e")  # all 17 x 11
 BATCH_KW = {
-    "hard": dict(
-        reject_radius=R,
-        accept_radius=A,
-        intensity=INT,
-        quality=3,
-        kernel_scale=(1.0, 1.0),
-        temperature=None,
-    ),
-    "soft": dict(
-        reject_radius=R,
-        accept_radius=A,
-        intensity=INT,
-        quality=3,
-        kernel_scale=(1.0, 1.0),
-        temperature=0.2,
-    ),
+    mode: dict(reject_radius=R, accept_radius=A, intensity=INT, quality=3,
+               kernel_scale=(1.0, 1.0), temperature=temperature)
+    for mode, temperature in (("hard", None), ("soft", 0.2))
 }
 
 

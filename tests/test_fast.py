@@ -15,21 +15,11 @@ import pytest
 
 from hdao_diff._pattern import recipe
 from tests.helpers import scenes
+from tests.helpers.compare import assert_close_scaled as _close
+from tests.helpers.plain import PARAMS, grad_scene, plain_hdao
 
 # torch's own JVP decompositions and inductor still call the deprecated torch.jit.script.
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script:DeprecationWarning")
-
-#: float64: the fast and plain paths differ only in summation order, a few 1e-15 of an array's
-#: largest magnitude (gradients w.r.t. short normals reach 1e13); compared relative to it.
-TOL = 1e-12
-PARAMS = (0.07, 0.00312, 2.14, 0.3, 0.9)  # reject, accept, intensity, normal_scale, angle
-
-
-def _scene(h=13, w=17, seed=4):
-    z = scenes.add_sky(scenes.random_field(h, w, seed=seed), "blobs")
-    n = scenes.flat_and_rough_normals(h, w, seed=seed)
-    return z, n, scenes.random_mask(h, w, seed=seed)
-
 
 # (name, quality, kernel_scale, normals?, mask?, temperature). Low qualities: the plain JAX
 # reference unrolls every gather, and its reverse-mode compile grows fast with them (the scan
@@ -43,14 +33,6 @@ CASES = [
 IDS = [c[0] for c in CASES]
 
 
-def _close(a, b, what):
-    a, b = np.asarray(a), np.asarray(b)
-    assert a.shape == b.shape, what
-    assert np.all(np.isfinite(a)), what
-    scale = max(1.0, float(np.abs(b).max()))
-    np.testing.assert_allclose(a / scale, b / scale, rtol=0, atol=TOL, err_msg=what)
-
-
 # --------------------------------------------------------------------------------------------
 # torch
 
@@ -61,7 +43,7 @@ def torch():
 
 
 def _torch_inputs(torch, normals, mask):
-    z, n, m = _scene()
+    z, n, m = grad_scene()
     zt = torch.tensor(z)[None, None]
     nt = torch.tensor(n)[None] if normals else None
     mt = torch.tensor(m)[None, None] if mask else None
@@ -78,15 +60,10 @@ def _torch_fast(torch, q, ks, t, zt, nt, mt, ps):
 
 
 def _torch_plain(torch, q, ks, t, zt, nt, mt, ps):
-    from hdao_diff import _kernel
     from hdao_diff.torch import _ops
 
-    ao = _kernel.hdao_kernel(
-        _ops, zt[:, 0], recipe(q, ks), *ps[:3], normals=nt,
-        normal_scale=ps[3] if nt is not None else None,
-        accept_angle=ps[4] if nt is not None else None,
-        mask=None if mt is None else mt[:, 0], temperature=t,
-    )
+    ao = plain_hdao(_ops, zt[:, 0], recipe(q, ks), ps, normals=nt,
+                    mask=None if mt is None else mt[:, 0], temperature=t)
     return ao[:, None]
 
 
@@ -230,10 +207,9 @@ def _jax_fns(jax, q, ks, normals, mask, t):
     import jax.numpy as jnp
 
     import hdao_diff.jax as hdj
-    from hdao_diff import _kernel
     from hdao_diff.jax import _ops
 
-    z, n, m = _scene()
+    z, n, m = grad_scene()
     z, n, m = jnp.asarray(z), jnp.asarray(n) if normals else None, jnp.asarray(m)
     m = m if mask else None
     k = 5 if normals else 3
@@ -244,11 +220,7 @@ def _jax_fns(jax, q, ks, normals, mask, t):
                         temperature=t, kernel="compiled", **kw)
 
     def plain(z, p):
-        return _kernel.hdao_kernel(
-            _ops, z, recipe(q, ks), p[0], p[1], p[2], normals=n,
-            normal_scale=p[3] if n is not None else None,
-            accept_angle=p[4] if n is not None else None, mask=m, temperature=t,
-        )
+        return plain_hdao(_ops, z, recipe(q, ks), p, normals=n, mask=m, temperature=t)
 
     return fast, plain, z, jnp.asarray(PARAMS[:k])
 

@@ -4,6 +4,7 @@ checked against the grid baseline; and the CLI."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,42 +19,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mitsuba")]  # renders a
 
 
 #: Scene files the fit was not tuned on: a room corner with boxes, and pillars on stairs.
-XML_SCENES = {
-    "corner": """<scene version="3.0.0">
-  <sensor type="perspective"><float name="fov" value="55"/>
-    <transform name="to_world"><lookat origin="2.2, 1.6, -2.6" target="0, 0.4, 0" up="0, 1, 0"/>
-    </transform></sensor>
-  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/>
-    <scale value="3"/></transform></shape>
-  <shape type="rectangle"><transform name="to_world"><scale value="3"/>
-    <translate z="1.5"/></transform></shape>
-  <shape type="rectangle"><transform name="to_world"><rotate y="1" angle="90"/>
-    <scale value="3"/><translate x="-1.5"/></transform></shape>
-  <shape type="cube"><transform name="to_world"><scale value="0.35"/>
-    <translate x="-0.8" y="0.35" z="0.9"/></transform></shape>
-  <shape type="cube"><transform name="to_world"><scale x="0.2" y="0.6" z="0.2"/>
-    <rotate y="1" angle="30"/><translate x="0.4" y="0.6" z="0.3"/></transform></shape>
-  <shape type="sphere"><point name="center" x="-0.2" y="0.25" z="-0.3"/>
-    <float name="radius" value="0.25"/></shape>
-</scene>
-""",
-    "stairs": """<scene version="3.0.0">
-  <sensor type="perspective"><float name="fov" value="45"/>
-    <transform name="to_world"><lookat origin="0, 2.4, -3.4" target="0, 0.5, 0.4" up="0, 1, 0"/>
-    </transform></sensor>
-  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/>
-    <scale value="4"/></transform></shape>
-  <shape type="cube"><transform name="to_world"><scale x="1.5" y="0.15" z="0.3"/>
-    <translate y="0.15" z="0.2"/></transform></shape>
-  <shape type="cube"><transform name="to_world"><scale x="1.5" y="0.3" z="0.3"/>
-    <translate y="0.3" z="0.8"/></transform></shape>
-  <shape type="cylinder"><point name="p0" x="-0.7" y="0" z="-0.5"/>
-    <point name="p1" x="-0.7" y="1.2" z="-0.5"/><float name="radius" value="0.12"/></shape>
-  <shape type="cylinder"><point name="p0" x="0.6" y="0" z="-0.4"/>
-    <point name="p1" x="0.6" y="1.0" z="-0.4"/><float name="radius" value="0.18"/></shape>
-</scene>
-""",
-}
+XML_SCENES = {name: Path(__file__).parent / "data" / "scenes" / f"{name}.xml"
+              for name in ("corner", "stairs")}
+
 
 #: The fit's hard MSE against the grid's, at most (the grid scored with the same loss at the
 #: fit's kernel scale), and its evaluations against the grid's on three-parameter problems.
@@ -108,9 +76,7 @@ def test_fit_matches_the_grid_on_every_builtin_scene(scene, tmp_path_factory):
 
 @pytest.mark.parametrize("name", sorted(XML_SCENES))
 def test_fit_matches_the_grid_on_scene_files(name, tmp_path):
-    path = tmp_path / f"{name}.xml"
-    path.write_text(XML_SCENES[name])
-    p = scene_problem(str(path), resolution=(64, 64), spp=64, views=1,
+    p = scene_problem(str(XML_SCENES[name]), resolution=(64, 64), spp=64, views=1,
                       cache=str(tmp_path / "cache"), progress=False)
     _fit_and_grid(p.targets, p.radii_px, name)
 

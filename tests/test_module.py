@@ -64,12 +64,8 @@ def batch(b: int = 2, sky: bool = True):
 
 
 def encode(z: np.ndarray, kind: str) -> np.ndarray:
-    """Camera Z -> depth buffer values (float64 maths; the inverse of the spec's formula)."""
-    if kind == "linear":
-        return z
-    q = FAR / (FAR - NEAR)
-    d = np.where(np.isfinite(z), q * (1.0 - NEAR / np.where(np.isfinite(z), z, 1.0)), 1.0)
-    return d if kind == "hardware" else 1.0 - d
+    """Camera Z -> depth buffer values at this module's near and far planes."""
+    return scenes.encode_depth(z, kind, NEAR, FAR)
 
 
 def num(t) -> float:

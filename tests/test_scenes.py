@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -131,29 +132,8 @@ def test_meshes_are_closed_and_consistent():
         MeshData(np.zeros((3, 3)), np.array([[0, 1, 3]]))
 
 
-XML = """<scene version="3.0.0">
-  <sensor type="perspective" id="a">
-    <float name="fov" value="45"/>
-    <float name="near_clip" value="0.1"/>
-    <float name="far_clip" value="50"/>
-    <transform name="to_world">
-      <lookat origin="0, 1, -4" target="0, 0.5, 0" up="0, 1, 0"/>
-    </transform>
-  </sensor>
-  <sensor type="perspective" id="b">
-    <float name="fov" value="30"/>
-    <transform name="to_world">
-      <lookat origin="2, 1, -4" target="0, 0.5, 0" up="0, 1, 0"/>
-    </transform>
-  </sensor>
-  <shape type="rectangle" id="floor">
-    <transform name="to_world"><rotate x="1" angle="-90"/><scale value="5"/></transform>
-  </shape>
-  <shape type="sphere" id="ball">
-    <point name="center" x="0" y="0.5" z="0"/><float name="radius" value="SIZE"/>
-  </shape>
-</scene>
-"""
+#: Two sensors over a floor and a ball whose radius is SIZE (replaced before loading).
+XML = (Path(__file__).parent / "data" / "scenes" / "two_sensors.xml").read_text(encoding="utf-8")
 
 
 def test_xml_scene_views_from_sensors(tmp_path):

@@ -13,7 +13,7 @@ import functools
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.helpers import reference as ref
@@ -132,21 +132,12 @@ def normals(h=12, w=13, seed=2):
 NEAR, FAR = 0.5, 50.0
 
 
-def _encode(z, kind):
-    """Camera Z (inf = sky) -> a depth buffer in `kind` (clear value 1, 0 or +inf at sky)."""
-    if kind == "linear":
-        return z.copy()
-    q = FAR / (FAR - NEAR)
-    d = np.where(np.isfinite(z), q - q * NEAR / np.where(np.isfinite(z), z, 1.0), 1.0)
-    return 1.0 - d if kind == "reversed" else d
-
-
 @pytest.mark.parametrize("temperature", [None, 0.3], ids=["hard", "soft"])
 @pytest.mark.parametrize("kind", ["hardware", "reversed", "linear"])
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_sky_all_encodings(backend, kind, temperature):
     z = scenes.add_sky(field(), "blobs")
-    depth = _encode(z, kind)
+    depth = scenes.encode_depth(z, kind, NEAR, FAR)
     sky = ~np.isfinite(z)
     assert np.all(depth[sky] == {"hardware": 1.0, "reversed": 0.0, "linear": np.inf}[kind])
     hd = hdt if backend == "torch" else _hdj()
@@ -607,9 +598,12 @@ def test_parallel_normals_at_threshold(backend):
 
 
 # --------------------------------------------------------------------------------------------
-# Property tests (hypothesis): fixed shape pool, modest example counts.
+# Property tests (hypothesis, derandomised: tests/conftest.py's profile): a fixed shape pool.
+# JAX compiles once per shape and set of static options (quality, temperature, normals), so it
+# draws fewer examples than torch.
 
 SHAPES = [(6, 7), (8, 5)]
+EXAMPLES = {"torch": 50, "jax": 20}
 
 
 @st.composite
@@ -634,26 +628,19 @@ def problems(draw):
     return z, n, params, temperature, quality
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(problems())
-def test_property_torch_bounded_and_finite(problem):
-    z, n, params, temperature, quality = problem
-    ao, g = run("torch", z, normals=n, grad=True, quality=quality, kernel_scale=KS,
-                temperature=temperature, **params)
-    in_unit(ao)
-    finite_grads(g)
-    assert np.all(ao[~np.isfinite(z)] == 1.0)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_property_bounded_and_finite(backend):
+    @settings(max_examples=EXAMPLES[backend])
+    @given(problems())
+    def check(problem):
+        z, n, params, temperature, quality = problem
+        ao, g = run(backend, z, normals=n, grad=True, quality=quality, kernel_scale=KS,
+                    temperature=temperature, **params)
+        in_unit(ao)
+        finite_grads(g)
+        assert np.all(ao[~np.isfinite(z)] == 1.0)
 
-
-@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(problems())
-def test_property_jax_bounded_and_finite(problem):
-    z, n, params, temperature, quality = problem
-    ao, g = run("jax", z, normals=n, grad=True, quality=quality, kernel_scale=KS,
-                temperature=temperature, **params)
-    in_unit(ao)
-    finite_grads(g)
-    assert np.all(ao[~np.isfinite(z)] == 1.0)
+    check()
 
 
 @st.composite
@@ -668,26 +655,22 @@ def lattice_problems(draw):
                    intensity=draw(st.floats(0.1, 3.0)), quality=draw(st.integers(1, 2)))
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lattice_problems())
-def test_property_soft_to_hard(problem):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_property_soft_to_hard(backend):
     """As T -> 0 the soft result converges to the hard one (both backends agree with it)."""
-    z, kw = problem
-    hard = ref.reference_hdao(z, kernel_scale=KS, **kw)
-    errs = [np.abs(run("torch", z, kernel_scale=KS, temperature=t, **kw) - hard).max()
-            for t in (0.1, 1e-3, 1e-6)]
-    # (a product of two sigmoids need not approach 0 monotonically at coarse T, so monotonicity
-    # is asserted on the fixed scene of test_grad.py; here: convergence)
-    assert errs[1] < 1e-9 and errs[2] < 1e-12 and errs[2] <= errs[0], errs
-    np.testing.assert_allclose(run("torch", z, kernel_scale=KS, temperature=None, **kw), hard,
-                               atol=1e-12)
 
+    @settings(max_examples=EXAMPLES[backend])
+    @given(lattice_problems())
+    def check(problem):
+        z, kw = problem
+        hard = ref.reference_hdao(z, kernel_scale=KS, **kw)
+        errs = [np.abs(run(backend, z, kernel_scale=KS, temperature=t, **kw) - hard).max()
+                for t in (0.1, 1e-3, 1e-6)]
+        # (a product of two sigmoids need not approach 0 monotonically at coarse T, so
+        # monotonicity is asserted on the fixed scene of test_grad.py; here: convergence)
+        assert errs[1] < 1e-9 and errs[2] < 1e-12 and errs[2] <= errs[0], errs
+        np.testing.assert_allclose(run(backend, z, kernel_scale=KS, temperature=None, **kw),
+                                   hard, atol=1e-12)
 
-@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(lattice_problems())
-def test_property_soft_to_hard_jax(problem):
-    z, kw = problem
-    hard = ref.reference_hdao(z, kernel_scale=KS, **kw)
-    err = np.abs(run("jax", z, kernel_scale=KS, temperature=1e-6, **kw) - hard).max()
-    assert err < 1e-12
+    check()
 

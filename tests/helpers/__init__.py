@@ -1,1 +1,4 @@
-"""Test helpers: a slow, independent NumPy reference of HDAO and small synthetic depth buffers."""
+"""Test helpers: a slow, independent NumPy reference of HDAO (`reference`), small synthetic depth
+buffers and their encodings (`scenes`), the exactness cases (`cases`), the shared comparisons and
+tolerances (`compare`), and the plain-autodiff kernel the fast paths are checked against
+(`plain`)."""

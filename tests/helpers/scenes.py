@@ -9,6 +9,7 @@ import numpy as np
 
 __all__ = [
     "add_sky",
+    "encode_depth",
     "flat_and_rough_normals",
     "grid",
     "normals_from_depth",
@@ -178,3 +179,18 @@ def quantised_scene(h: int, w: int, seed: int = 0, step: float = 0.01, levels: i
     idx[: h // 2, : w // 2] = 0
     normals = np.moveaxis(choices[idx], -1, 0).copy()
     return z, normals
+
+
+def encode_depth(z: np.ndarray, kind: str, near: float, far: float) -> np.ndarray:
+    """Camera Z (+inf = sky) -> what a depth buffer stores: the inverse of the spec's
+    linearisation. hardware: Q (1 - near / z), Q = far / (far - near), sky -> 1 (the far-plane
+    clear value); reversed: 1 - hardware (sky -> 0); linear: a copy of z (sky stays +inf)."""
+    z = np.asarray(z, dtype=np.float64)
+    if kind == "linear":
+        return z.copy()
+    if kind not in ("hardware", "reversed"):
+        raise ValueError(f"unknown depth kind {kind!r}")
+    finite = np.isfinite(z)
+    q = far / (far - near)
+    d = np.where(finite, q * (1.0 - near / np.where(finite, z, 1.0)), 1.0)
+    return d if kind == "hardware" else 1.0 - d
