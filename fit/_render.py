@@ -4,6 +4,12 @@ A primary pass traces camera rays in chunks (the depth scene, and the AO scene w
 splits them) for Z, validity, mask, normals and the AO origins, plus one pass per MSAA sample;
 the AO pass then traces ``spp`` cosine-weighted shadow rays per valid pixel. Rays go in
 batches of :data:`RAY_CHUNK`; the random numbers do not depend on the batching.
+
+Every ray depends only on its pixel (camera rays through the pixel, AO directions hashed from
+(seed, view, pixel, sample)), so AO can be traced at a subset of pixels and equals a full
+render's there exactly: :func:`render` with ``pixels`` keeps the G-buffer whole and traces AO at
+those pixels only; :func:`trace_ao` traces AO at given pixels alone (camera rays at those
+pixels, no G-buffer), to add pixels to an earlier sampled render.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from hdao_diff._errors import DTypeError, ParameterError, ShapeError
 from hdao_diff.pattern import MSAA_POSITIONS
 
 from . import _mitsuba
@@ -25,9 +32,10 @@ from ._gbuffer import GBuffer
 from ._render_args import check_int, check_radius, parse_resolution
 from ._sampling import cosine_directions, pixel_positions, stream, uniforms, unit
 from ._tracer import Tracer, mitsuba_scenes, sensor
+from .pixel_sample import PixelSample
 from .scenes import Scene, SceneError
 
-__all__ = ["RAY_CHUNK", "render"]
+__all__ = ["RAY_CHUNK", "check_pixels", "render", "trace_ao"]
 
 #: Rays per traced batch (bounds memory: about 100 bytes per ray in flight).
 RAY_CHUNK = 1 << 21
@@ -54,8 +62,10 @@ def _progress(total: int, enabled: bool | None, desc: str) -> Iterator[Callable[
 
 @dataclass
 class _Frame:
-    """Per-pixel buffers of one render, flat (N,) or (k, N); filled by the two passes."""
+    """Per-slot buffers of one render, flat (N,) or (k, N); filled by the two passes. Slot ``i``
+    is film pixel ``pixel[i]`` (every pixel, in order, for a whole G-buffer)."""
 
+    pixel: np.ndarray
     z: np.ndarray
     valid: np.ndarray
     ao: np.ndarray
@@ -68,16 +78,18 @@ class _Frame:
     shade_n: np.ndarray
 
     @classmethod
-    def empty(cls, scene: Scene, n_pix: int, n_msaa: int) -> _Frame:
+    def empty(cls, scene: Scene, pixel: np.ndarray, n_msaa: int) -> _Frame:
+        n_pix = len(pixel)
         zeros3 = lambda: np.zeros((3, n_pix), np.float32)
         return cls(
+            pixel=pixel,
             z=np.full(n_pix, np.inf, np.float32),
             valid=np.zeros(n_pix, bool),
             ao=np.ones(n_pix, np.float32),
             ao_var=np.zeros(n_pix, np.float32),
             normals=zeros3() if scene.normals else None,
             mask=np.ones(n_pix, np.float32) if scene.mask else None,
-            msaa=np.full((n_msaa, n_pix), np.inf, np.float32) if scene.msaa else None,
+            msaa=np.full((n_msaa, n_pix), np.inf, np.float32) if n_msaa else None,
             origin=zeros3(),
             geo_n=zeros3(),
             shade_n=zeros3(),
@@ -103,11 +115,11 @@ def _primary_pass(tracer, camera, f, scenes, masked_index, size, msaa_pos, step)
     ao_scene, depth_scene = scenes
     split = ao_scene is not depth_scene
     width, height = size
-    n_pix = width * height
-    chunk = max(1, RAY_CHUNK // (2 if split else 1))
+    n_pix = len(f.pixel)
+    chunk = _primary_chunk(split)
     for start in range(0, n_pix, chunk):
         idx = np.arange(start, min(start + chunk, n_pix))
-        px, py = pixel_positions(width, height, idx)
+        px, py = pixel_positions(width, height, f.pixel[idx])
         d, hits = tracer.camera_hits([depth_scene, ao_scene] if split else [depth_scene], px, py)
         base, fine = hits[0], hits[-1]
         ok = base["valid"]
@@ -129,19 +141,23 @@ def _primary_pass(tracer, camera, f, scenes, masked_index, size, msaa_pos, step)
         step(1)
         for k, (sx, sy) in enumerate(msaa_pos):
             assert f.msaa is not None
-            spx, spy = pixel_positions(width, height, idx, (sx / 16.0, sy / 16.0))
+            spx, spy = pixel_positions(width, height, f.pixel[idx], (sx / 16.0, sy / 16.0))
             _, (sh,) = tracer.camera_hits([depth_scene], spx, spy)
             f.msaa[k, idx[sh["valid"]]] = camera.z(sh["p"][:, sh["valid"]])
             step(1)
 
 
-def _ao_pass(tracer, ao_scene, f, spp, radius, key, spp_pixels, step) -> None:
-    """``spp`` cosine-weighted shadow rays per valid pixel: AO and the variance of its mean."""
-    todo = np.flatnonzero(f.valid)
+def _primary_chunk(split: bool) -> int:
+    return max(1, RAY_CHUNK // (2 if split else 1))
+
+
+def _ao_pass(tracer, ao_scene, f, spp, radius, key, spp_pixels, step, todo) -> None:
+    """``spp`` cosine-weighted shadow rays per slot in ``todo`` (valid slots): AO and the
+    variance of its mean."""
     for start in range(0, len(todo), spp_pixels):
         pix = todo[start : start + spp_pixels]
         rays = np.arange(len(pix) * spp, dtype=np.uint64)
-        ray_pix = np.repeat(pix.astype(np.uint64), spp)
+        ray_pix = np.repeat(f.pixel[pix].astype(np.uint64), spp)
         ray_index = ray_pix * np.uint64(spp) + rays % np.uint64(spp)
         u1, u2 = uniforms(key, ray_index)
         ns = np.repeat(f.shade_n[:, pix], spp, axis=1)
@@ -157,30 +173,42 @@ def _ao_pass(tracer, ao_scene, f, spp, radius, key, spp_pixels, step) -> None:
         step(1)
 
 
-def render(
-    scene: Scene,
-    view: int = 0,
-    resolution: Any = (256, 256),
-    spp: int = 256,
-    radius: float | None = None,
-    seed: int = 0,
-    *,
-    progress: bool | None = None,
-) -> GBuffer:
-    """Render one view's G-buffer and ground-truth AO (always renders; see
-    :func:`fit.groundtruth.render_cached`).
+@dataclass
+class _Setup:
+    """One view's checked render inputs and its Mitsuba objects."""
 
-    ``resolution`` is ``(W, H)``, an int (square) or ``"WxH"``; ``radius`` the world-space AO
-    radius (the scene's default when ``None``); ``seed`` selects the random stream; ``progress``
-    shows a tqdm bar over ray chunks (``None``: only on a terminal). Returns a :class:`GBuffer`
-    whose ``meta`` is the sidecar (with ``render_seconds``).
-    """
-    t0 = time.perf_counter()
+    size: tuple[int, int]
+    spp: int
+    seed: int
+    radius: float
+    scenes: tuple[Any, Any]  # (ao_scene, depth_scene)
+    masked_index: np.ndarray
+    sensor: Any
+    tracer: Tracer
+    msaa_pos: tuple
+
+    @property
+    def split(self) -> bool:
+        return self.scenes[0] is not self.scenes[1]
+
+    def desc(self, scene: Scene, view: int) -> str:
+        width, height = self.size
+        return f"{scene.name} view {view} {width}x{height} {self.spp} spp"
+
+    def meta(self, scene: Scene, view: int, t0: float) -> dict[str, Any]:
+        meta = sidecar_inputs(scene, view, self.size, self.spp, self.seed, self.radius)
+        meta["render_seconds"] = round(time.perf_counter() - t0, 3)
+        meta["camera"] = scene.check_view(view).as_dict()
+        return meta
+
+
+def _setup(scene: Scene, view: int, resolution: Any, spp: int, radius: float | None,
+           seed: int) -> _Setup:
     width, height = parse_resolution(resolution)
     spp = check_int("spp", spp, 1)
     seed = check_int("seed", seed, 0)
     r = check_radius(scene, radius)
-    v = scene.check_view(view)
+    scene.check_view(view)
     mi = _mitsuba.mitsuba()
     ao_scene, depth_scene = mitsuba_scenes(mi, scene)
     depth_names = [s.id() for s in depth_scene.shapes()]
@@ -191,27 +219,92 @@ def render(
         )
     masked_index = np.array([k for k, n in enumerate(depth_names) if n in scene.mask], np.int64)
     sensor_obj = sensor(mi, scene, view, width, height)
-    tracer = Tracer(mi, sensor_obj)
-    n_pix = width * height
-    msaa_pos = MSAA_POSITIONS[scene.msaa] if scene.msaa else ()
-    f = _Frame.empty(scene, n_pix, len(msaa_pos))
+    return _Setup(
+        size=(width, height), spp=spp, seed=seed, radius=r, scenes=(ao_scene, depth_scene),
+        masked_index=masked_index, sensor=sensor_obj, tracer=Tracer(mi, sensor_obj),
+        msaa_pos=MSAA_POSITIONS[scene.msaa] if scene.msaa else (),
+    )
 
-    split = ao_scene is not depth_scene
-    n_prim = math.ceil(n_pix / max(1, RAY_CHUNK // (2 if split else 1)))
-    spp_pixels = max(1, RAY_CHUNK // spp)
-    desc = f"{scene.name} view {view} {width}x{height} {spp} spp"
-    with _progress(n_prim * (1 + len(msaa_pos)) + math.ceil(n_pix / spp_pixels), progress,
-                   desc) as step:
-        _primary_pass(tracer, _Camera(sensor_obj), f, (ao_scene, depth_scene), masked_index,
-                      (width, height), msaa_pos, step)
-        n_ao = math.ceil(int(f.valid.sum()) / spp_pixels)
-        step(max(0, math.ceil(n_pix / spp_pixels) - n_ao))  # sky-only chunks: nothing to trace
-        _ao_pass(tracer, ao_scene, f, spp, r, stream(seed, int(view)), spp_pixels, step)
+
+def check_pixels(pixels: Any, size: tuple[int, int]) -> np.ndarray:
+    """Flat pixel indices ``row * W + col`` of a ``(W, H)`` image as sorted, unique int64.
+
+    ``pixels``: a 1-D integer array-like, or a :class:`fit.pixel_sample.PixelSample` of the same
+    image. Raises ``DTypeError`` (not integers), ``ShapeError`` (not 1-D, or a sample of another
+    shape) or ``ParameterError`` (an index outside the image), each naming ``pixels``.
+    """
+    width, height = size
+    if isinstance(pixels, PixelSample):
+        if pixels.shape != (height, width):
+            raise ShapeError(
+                f"pixels: a sample of a {pixels.shape} image, the render is {(height, width)}"
+            )
+        pixels = pixels.pixels
+    a = np.asarray(pixels)
+    if a.ndim != 1:
+        raise ShapeError(f"pixels must be a 1-D array of flat indices, got shape {a.shape}")
+    if a.size and not np.issubdtype(a.dtype, np.integer):
+        raise DTypeError(f"pixels must be integers (flat indices row * W + col), got {a.dtype}")
+    a = np.unique(a.astype(np.int64))
+    if a.size and (a[0] < 0 or a[-1] >= width * height):
+        raise ParameterError(
+            f"pixels must lie in [0, {width * height}) for {width}x{height}, got "
+            f"{a[0] if a[0] < 0 else a[-1]}"
+        )
+    return a
+
+
+def render(
+    scene: Scene,
+    view: int = 0,
+    resolution: Any = (256, 256),
+    spp: int = 256,
+    radius: float | None = None,
+    seed: int = 0,
+    *,
+    progress: bool | None = None,
+    pixels: Any = None,
+) -> GBuffer:
+    """Render one view's G-buffer and ground-truth AO (always renders; see
+    :func:`fit.groundtruth.render_cached`).
+
+    ``resolution`` is ``(W, H)``, an int (square) or ``"WxH"``; ``radius`` the world-space AO
+    radius (the scene's default when ``None``); ``seed`` selects the random stream; ``progress``
+    shows a tqdm bar over ray chunks (``None``: only on a terminal). Returns a :class:`GBuffer`
+    whose ``meta`` is the sidecar (with ``render_seconds``).
+
+    ``pixels`` (flat indices or a ``PixelSample``, see :func:`check_pixels`): trace AO rays only
+    there. The G-buffer stays whole; AO and AO.var equal a full render's at the valid pixels
+    traced and are NaN at the other valid pixels (sky keeps 1 and 0); ``meta["ao_traced"]``
+    counts the pixels traced.
+    """
+    t0 = time.perf_counter()
+    su = _setup(scene, view, resolution, spp, radius, seed)
+    width, height = su.size
+    n_pix = width * height
+    want = None if pixels is None else check_pixels(pixels, su.size)
+    f = _Frame.empty(scene, np.arange(n_pix), len(su.msaa_pos))
+    n_prim = math.ceil(n_pix / _primary_chunk(su.split))
+    spp_pixels = max(1, RAY_CHUNK // su.spp)
+    n_ao = math.ceil((n_pix if want is None else len(want)) / spp_pixels)
+    with _progress(n_prim * (1 + len(su.msaa_pos)) + n_ao, progress,
+                   su.desc(scene, view)) as step:
+        _primary_pass(su.tracer, _Camera(su.sensor), f, su.scenes, su.masked_index, su.size,
+                      su.msaa_pos, step)
+        todo = np.flatnonzero(f.valid) if want is None else want[f.valid[want]]
+        step(max(0, n_ao - math.ceil(len(todo) / spp_pixels)))  # sky: nothing to trace
+        _ao_pass(su.tracer, su.scenes[0], f, su.spp, su.radius, stream(su.seed, int(view)),
+                 spp_pixels, step, todo)
+    if want is not None:
+        untraced = f.valid.copy()
+        untraced[todo] = False
+        f.ao[untraced] = np.nan
+        f.ao_var[untraced] = np.nan
 
     shape = (height, width)
-    meta = sidecar_inputs(scene, view, (width, height), spp, seed, r)
-    meta["render_seconds"] = round(time.perf_counter() - t0, 3)
-    meta["camera"] = v.as_dict()
+    meta = su.meta(scene, view, t0)
+    if want is not None:
+        meta["ao_traced"] = len(todo)
     return GBuffer(
         z=f.z.reshape(shape),
         ao=f.ao.reshape(shape),
@@ -219,6 +312,38 @@ def render(
         valid=f.valid.astype(np.float32).reshape(shape),
         normals=None if f.normals is None else f.normals.reshape((3, *shape)),
         mask=None if f.mask is None else f.mask.reshape(shape),
-        msaa=None if f.msaa is None else f.msaa.reshape((len(msaa_pos), *shape)),
+        msaa=None if f.msaa is None else f.msaa.reshape((len(su.msaa_pos), *shape)),
         meta=meta,
     )
+
+
+def trace_ao(
+    scene: Scene,
+    view: int,
+    resolution: Any,
+    spp: int,
+    radius: float | None,
+    seed: int,
+    pixels: Any,
+    *,
+    progress: bool | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """AO at ``pixels`` alone: camera rays and AO rays there, no G-buffer (no MSAA passes).
+
+    Returns ``(pixels, ao, ao_var)``: the sorted unique indices (:func:`check_pixels`) and,
+    per index, a full render's AO and AO.var there, exactly (sky: 1 and 0).
+    """
+    su = _setup(scene, view, resolution, spp, radius, seed)
+    want = check_pixels(pixels, su.size)
+    f = _Frame.empty(scene, want, 0)
+    spp_pixels = max(1, RAY_CHUNK // su.spp)
+    n_ao = math.ceil(len(want) / spp_pixels)
+    with _progress(math.ceil(len(want) / _primary_chunk(su.split)) + n_ao, progress,
+                   su.desc(scene, view)) as step:
+        _primary_pass(su.tracer, _Camera(su.sensor), f, su.scenes, su.masked_index, su.size,
+                      (), step)
+        todo = np.flatnonzero(f.valid)
+        step(max(0, n_ao - math.ceil(len(todo) / spp_pixels)))
+        _ao_pass(su.tracer, su.scenes[0], f, su.spp, su.radius, stream(su.seed, int(view)),
+                 spp_pixels, step, todo)
+    return want, f.ao, f.ao_var

@@ -16,25 +16,38 @@ hash of (seed, view, pixel, sample), so results do not depend on chunking or the
 This module is the public face of the renderer: :func:`render` (always renders, in
 ``fit._render``) and :func:`render_cached` (reuses an EXR whose sidecar matches every input;
 the cache is ``fit._cache``). Renders across machines go through ``fit.cluster``.
+
+A pixel budget (``fit.pixel_sample``): ``render_cached(..., pixels=sample)`` traces AO rays only
+at the sample's pixels (the G-buffer stays whole) and keeps them in a sparse store, which a
+later, larger sample grows by its missing pixels alone; the rays depend only on their pixel, so
+the AO there equals a full render's exactly.
 """
 
 from __future__ import annotations
 
 import os
+import time
 from typing import Any
+
+import numpy as np
 
 from ._cache import (
     RENDERER_VERSION,
     SIDECAR_INPUTS,
+    SPARSE_KEYS,
     cache_paths,
     encode_exr,
     load_cached,
+    load_sparse,
+    remove_sparse,
     sidecar_inputs,
+    sparse_paths,
     store,
+    store_sparse,
     write_cached,
 )
 from ._gbuffer import GBuffer, expected_channels
-from ._render import RAY_CHUNK, render
+from ._render import RAY_CHUNK, check_pixels, render, trace_ao
 from ._render_args import parse_resolution
 from .scenes import Scene
 
@@ -52,6 +65,7 @@ __all__ = [
     "render",
     "render_cached",
     "sidecar_inputs",
+    "sparse_paths",
     "store",
     "write_cached",
 ]
@@ -71,6 +85,7 @@ def render_cached(
     *,
     force: bool = False,
     progress: bool | None = None,
+    pixels: Any = None,
 ) -> GBuffer:
     """:func:`render` through a cache directory.
 
@@ -78,14 +93,56 @@ def render_cached(
     in :data:`SIDECAR_INPUTS` and names the EXR's SHA-256; otherwise (or with ``force``) it
     renders and stores the result crash-safely. The returned ``meta`` has
     ``"cached": True`` when the file was reused, and ``node``: where it was rendered.
+
+    ``pixels`` (flat indices ``row * W + col`` or a ``fit.pixel_sample.PixelSample``): AO is
+    needed there only. A matching full render serves as it is. Otherwise the view's sparse store
+    (``fit._cache.sparse_paths``) is reused when its inputs all match, and only the requested
+    valid pixels it lacks are traced; without one the G-buffer is rendered whole and AO traced
+    at the request. AO and AO.var are then a full render's at every stored pixel (at least the
+    requested valid ones) and NaN at the other valid pixels; ``meta["ao_traced"]`` counts the
+    pixels this call traced, ``meta["ao_pixels"]`` those stored. Once the store covers every
+    valid pixel it becomes the full render. Without ``pixels``, a matching sparse store is
+    completed (its missing pixels traced) instead of rendering from scratch.
     """
+    t0 = time.perf_counter()
     if not force:
         hit = load_cached(scene, view, resolution, spp, radius, seed, cache_dir)
         if hit is not None:
             hit.meta["cached"] = True
+            if pixels is not None:
+                check_pixels(pixels, parse_resolution(resolution))
+                hit.meta["ao_traced"] = 0
             return hit
-    gb = render(scene, view, resolution, spp, radius, seed, progress=progress)
+    sparse = None if force else load_sparse(scene, view, resolution, spp, radius, seed, cache_dir)
+    if sparse is None and pixels is None:
+        gb = render(scene, view, resolution, spp, radius, seed, progress=progress)
+        gb.meta["node"] = LOCAL_NODE
+        write_cached(gb, scene, view, cache_dir)
+        gb.meta["cached"] = False
+        return gb
+    if sparse is None:
+        gb = render(scene, view, resolution, spp, radius, seed, progress=progress, pixels=pixels)
+    else:
+        gb = sparse
+        valid = gb.valid.reshape(-1) > 0
+        want = (np.flatnonzero(valid) if pixels is None
+                else check_pixels(pixels, parse_resolution(resolution)))
+        ao, var = gb.ao.reshape(-1), gb.ao_var.reshape(-1)
+        missing = want[valid[want] & np.isnan(ao[want])]
+        if len(missing):
+            _, ao[missing], var[missing] = trace_ao(scene, view, resolution, spp, radius, seed,
+                                                    missing, progress=progress)
+        gb.meta["ao_traced"] = len(missing)
     gb.meta["node"] = LOCAL_NODE
-    write_cached(gb, scene, view, cache_dir)
-    gb.meta["cached"] = False
+    gb.meta["render_seconds"] = round(time.perf_counter() - t0, 3)
+    traced = int(gb.meta["ao_traced"])
+    if not np.isnan(gb.ao).any():  # every valid pixel traced: the full render
+        meta = {k: v for k, v in gb.meta.items() if k not in SPARSE_KEYS}
+        gb.meta = meta
+        write_cached(gb, scene, view, cache_dir)
+        remove_sparse(scene, view, cache_dir)
+    elif traced or sparse is None:
+        gb.meta.update(store_sparse(gb, scene, view, cache_dir))
+    gb.meta["ao_traced"] = traced
+    gb.meta["cached"] = traced == 0 and sparse is not None
     return gb
