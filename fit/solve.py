@@ -17,7 +17,8 @@ import numpy as np
 import optimistix as optx
 from tqdm import tqdm  # plain: tqdm.auto warns in kernels without ipywidgets
 
-from hdao_diff import DEFAULTS, ParameterError, to_unconstrained
+from hdao_diff import DEFAULTS, QUALITIES, ParameterError, to_unconstrained
+from hdao_diff.pattern import RINGS
 
 from . import polish as _polish
 from .baseline import coarse_scan, hard_scorer
@@ -37,8 +38,9 @@ from .sensitivity import standard_errors
 SOLVERS = ("lm", "gn", "dogleg", "bfgs")
 #: Temperatures of the continuation, relative to each radius (see hdao_diff soft mode).
 TEMPERATURES = (0.3, 0.05)
-#: Extent in texels of the outermost ring at kernel scale 1, per quality (ring offsets 1,3,5,7).
-RING_EXTENT = {1: 1.5, 2: 3.5, 3: 5.5, 4: 7.5}
+#: Extent in texels of the outermost ring at kernel scale 1, per quality: its farthest gather
+#: offset (Chebyshev) plus half a texel, to the middle of the gather's 2x2 quad.
+RING_EXTENT = {q: max(max(abs(x), abs(y)) for x, y in RINGS[q - 1]) + 0.5 for q in QUALITIES}
 #: Multipliers of the projected-radius scale that the scan tries.
 SCALE_FACTORS = (0.6, 1.0, 1.6)
 #: Starts solved together: the best points of the coarse scan, one per reject radius.
