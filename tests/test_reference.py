@@ -45,7 +45,8 @@ def test_rings_match_spec():
     assert [list(r) for r in _pattern.RINGS] == [_parse_offsets(t) for t in SPEC_RINGS]
     assert [len(r) for r in _pattern.RINGS] == [2, 4, 6, 8]
     # cumulative: 2, 6, 12, 20 gathers, i.e. 8, 24, 48, 80 twin pairs
-    for q, pairs in zip((1, 2, 3, 4), (8, 24, 48, 80), strict=True):
+    assert _pattern.QUALITIES == tuple(range(1, len(_pattern.RINGS) + 1))
+    for q, pairs in zip(_pattern.QUALITIES, (8, 24, 48, 80), strict=True):
         assert len(ref.lane_samples(q, (1.0, 1.0))) == pairs
 
 
@@ -133,7 +134,7 @@ R, A, INT = 0.07, 0.00312, 2.14  # the sample's GUI defaults
 S_RING1_ALL_DX = 1.0 + 0.5 + 0.44721 + 0.70711 + 0.44721 + 0.70711  # = 3.80864, see crease
 
 
-@pytest.mark.parametrize("quality", [1, 2, 3, 4])
+@pytest.mark.parametrize("quality", _pattern.QUALITIES)
 @pytest.mark.parametrize("accept", [A, 0.0])
 def test_plane_facing_camera_is_open(quality, accept):
     z = scenes.plane(9, 13, 2.0)
@@ -215,7 +216,7 @@ def test_v_crease_clips_at_zero():
     assert np.array_equal(ref.reference_hdao(z, R, A, 0.0, 4, (1.0, 1.0)), np.ones_like(z))
 
 
-@pytest.mark.parametrize("quality", [1, 2, 3, 4])
+@pytest.mark.parametrize("quality", _pattern.QUALITIES)
 def test_step_edge_higher_than_reject_has_no_halo(quality):
     # near side: samples across the edge are farther (diff < 0), same side diff = 0 -> open;
     # far side: samples across the edge have diff = 0.5 > reject -> rejected -> open.

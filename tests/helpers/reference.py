@@ -41,8 +41,8 @@ def round_half_up(scale: float, offset: int) -> int:
 
 def lane_samples(quality: int, kernel_scale: tuple[float, float]) -> list[tuple[int, int, float]]:
     """Every (dx, dy, weight) lane texel of the pattern; its twin texel is (-dx, -dy)."""
-    if quality not in (1, 2, 3, 4):
-        raise ValueError(f"quality must be 1..4, got {quality}")
+    if quality not in range(1, len(RINGS) + 1):  # one ring per quality level
+        raise ValueError(f"quality must be 1..{len(RINGS)}, got {quality}")
     sx, sy = float(kernel_scale[0]), float(kernel_scale[1])
     out: list[tuple[int, int, float]] = []
     for ring in range(quality):
