@@ -20,7 +20,8 @@ the cache is ``fit._cache``). Renders across machines go through ``fit.cluster``
 A pixel budget (``fit.pixel_sample``): ``render_cached(..., pixels=sample)`` traces AO rays only
 at the sample's pixels (the G-buffer stays whole) and keeps them in a sparse store, which a
 later, larger sample grows by its missing pixels alone; the rays depend only on their pixel, so
-the AO there equals a full render's exactly.
+the AO there equals a full render's exactly. :func:`render_sample` does the whole round for a
+budget: the G-buffer, the sample of its valid, unmasked pixels (:func:`sample_view`), the AO.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ from ._cache import (
 from ._gbuffer import GBuffer, expected_channels
 from ._render import RAY_CHUNK, check_pixels, render, trace_ao
 from ._render_args import parse_resolution
+from .pixel_sample import DEFAULT_SEGMENT, PixelSample, sample_pixels
 from .scenes import Scene
 
 __all__ = [
@@ -64,6 +66,8 @@ __all__ = [
     "parse_resolution",
     "render",
     "render_cached",
+    "render_sample",
+    "sample_view",
     "sidecar_inputs",
     "sparse_paths",
     "store",
@@ -146,3 +150,46 @@ def render_cached(
     gb.meta["ao_traced"] = traced
     gb.meta["cached"] = traced == 0 and sparse is not None
     return gb
+
+
+def sample_view(
+    gbuffer: GBuffer, budget: int | None, seed: int = 0, *, segment: int = DEFAULT_SEGMENT
+) -> PixelSample:
+    """The pixel sample of a view: ``budget`` of its valid pixels outside the mask (sky and
+    masked pixels are never drawn); see :func:`fit.pixel_sample.sample_pixels`."""
+    drawable = gbuffer.valid > 0
+    if gbuffer.mask is not None:
+        drawable &= gbuffer.mask > 0
+    return sample_pixels(drawable, budget, seed, segment=segment)
+
+
+def render_sample(
+    scene: Scene,
+    view: int = 0,
+    resolution: Any = (256, 256),
+    spp: int = 256,
+    radius: float | None = None,
+    seed: int = 0,
+    cache_dir: str | os.PathLike[str] = "out",
+    *,
+    budget: int | None,
+    sample_seed: int = 0,
+    segment: int = DEFAULT_SEGMENT,
+    force: bool = False,
+    progress: bool | None = None,
+) -> tuple[GBuffer, PixelSample]:
+    """Ground truth under a pixel budget: the whole G-buffer, a sample of ``budget`` drawable
+    pixels (:func:`sample_view` with ``sample_seed``) and AO traced there, all through the cache
+    (:func:`render_cached`: what a store holds is reused, a larger budget traces only the pixels
+    it adds). ``budget=None`` samples every drawable pixel. Returns the G-buffer (AO NaN at the
+    valid pixels not traced) and the sample; ``meta["render_seconds"]`` covers both steps."""
+    t0 = time.perf_counter()
+    kw = dict(cache_dir=cache_dir, progress=progress)
+    base = render_cached(scene, view, resolution, spp, radius, seed, force=force,
+                         pixels=np.array([], np.int64), **kw)
+    sample = sample_view(base, budget, sample_seed, segment=segment)
+    gb = render_cached(scene, view, resolution, spp, radius, seed, pixels=sample, **kw)
+    gb.meta["render_seconds"] = round(time.perf_counter() - t0, 3)
+    gb.meta["ao_traced"] += base.meta["ao_traced"]
+    gb.meta["cached"] = bool(base.meta["cached"] and gb.meta["cached"])
+    return gb, sample

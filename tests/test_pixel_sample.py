@@ -318,3 +318,25 @@ def test_a_damaged_sparse_store_is_never_trusted(tmp_path, monkeypatch):
         json.dump(side, f)
     one = np.flatnonzero(first.valid.reshape(-1) > 0)[:1]
     assert gt.render_cached(scene, 0, pixels=one, **args).meta["ao_traced"] == 1
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("mitsuba")
+def test_render_sample_draws_unmasked_pixels_and_grows(tmp_path, monkeypatch):
+    scene = get_scene("terrain", views=1)  # declares a mask
+    args = dict(resolution=(64, 48), spp=8, radius=None, seed=0, cache_dir=tmp_path)
+    full = gt.render(scene, 0, (64, 48), 8, None, 0, progress=False)
+    drawable = (full.valid > 0) & (full.mask > 0)
+    assert 100 < drawable.sum() < (full.valid > 0).sum()
+    rays = RayCounter(monkeypatch)
+    gb, s = gt.render_sample(scene, 0, budget=150, sample_seed=2, **args)
+    assert drawable.reshape(-1)[s.pixels].all() and len(s) == 150
+    assert rays.take() == 150 * 8 and gb.meta["ao_traced"] == 150
+    np.testing.assert_array_equal(s.pixels, sample_pixels(drawable, 150, 2).pixels)
+    np.testing.assert_array_equal(s.take(gb.ao), s.take(full.ao))
+    np.testing.assert_array_equal(gb.z, full.z)
+    gb2, s2 = gt.render_sample(scene, 0, budget=300, sample_seed=2, **args)
+    assert rays.take() == 150 * 8 and gb2.meta["ao_traced"] == 150  # the added pixels only
+    np.testing.assert_array_equal(s2.take(gb2.ao_var), s2.take(full.ao_var))
+    gb3, _ = gt.render_sample(scene, 0, budget=300, sample_seed=2, **args)
+    assert gb3.meta["cached"] and rays.take() == 0
