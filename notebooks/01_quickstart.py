@@ -34,55 +34,34 @@ SCENE = "crevices"
 VIEW = 0
 RESOLUTION = (96, 96)  # (width, height) of the render
 SPP = 64  # ray-traced AO samples per pixel (only the depth is used here, AO is for reference)
-QUALITY = 4  # rings of the sample pattern, 1..4
+QUALITY = 4  # rings of the sample pattern, one of hdao_diff.QUALITIES
 CACHE = "out/cache/notebooks"  # Mitsuba renders are cached here (relative to the repo root)
 OUT = "out/notebooks/01_quickstart"  # figures are written here too
-
-# %%
-import time
-from pathlib import Path
-
-import jax.numpy as jnp
-import matplotlib.pyplot as plt
-import numpy as np
-import torch
-from IPython.display import Image, display
-
-import hdao_diff
-import hdao_diff.jax as hdj
-import hdao_diff.torch as hdt
-from fit import groundtruth
-from fit.app import projected_radius_px, scene_effects
-from fit.objective import target_from_gbuffer
-from fit.scenes import get_scene
-from fit.solve import kernel_scale_candidates
-from hdao_diff import pattern
-
-ROOT = next((p for p in (Path.cwd(), *Path.cwd().parents) if (p / "pyproject.toml").is_file()),
-            Path.cwd())
-out_dir = ROOT / OUT
-out_dir.mkdir(parents=True, exist_ok=True)
-t_start = time.perf_counter()
-
-
-def show(fig, name):
-    """Save a figure under OUT and display the PNG (whatever matplotlib's backend is)."""
-    fig.savefig(out_dir / name, dpi=80)
-    plt.close(fig)
-    display(Image(filename=str(out_dir / name)))
 
 # %% [markdown]
 # ## A depth buffer from Mitsuba
 #
-# `fit.groundtruth.render_cached` traces a G-buffer (camera-space Z, ray-traced AO and its
-# variance, a validity mask) and caches it as EXR next to a JSON sidecar. Camera Z is `+inf` on
-# sky pixels; HDAO gives them AO = 1. Reach Mitsuba through `fit` only: `fit` points Dr.Jit at a
-# usable libLLVM before the first Mitsuba import, so do not `import mitsuba` ahead of it.
+# `fit.notebook.notebook_setup` (the set-up every notebook here shares) renders the view with
+# `fit.groundtruth.render_cached`: a G-buffer (camera-space Z, ray-traced AO and its variance, a
+# validity mask), cached as EXR next to a JSON sidecar. Camera Z is `+inf` on sky pixels; HDAO
+# gives them AO = 1. Reach Mitsuba through `fit` only: `fit` points Dr.Jit at a usable libLLVM
+# before the first Mitsuba import, so do not `import mitsuba` ahead of it.
 
 # %%
-scene = get_scene(SCENE)
-gb = groundtruth.render_cached(scene, VIEW, RESOLUTION, SPP, None, 0, ROOT / CACHE,
-                               progress=False)
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+import hdao_diff
+import hdao_diff.jax as hdj
+import hdao_diff.torch as hdt
+from fit.notebook import notebook_setup
+from hdao_diff import pattern
+
+nb = notebook_setup(OUT, scene=SCENE, view=VIEW, resolution=RESOLUTION, spp=SPP,
+                    quality=QUALITY, cache=CACHE)
+scene, gb = nb.scene_view.scene, nb.scene_view.gbuffer
 z_np = gb.z  # (H, W) float32, +inf on sky
 H, W = z_np.shape
 print(f"{scene.name} view {VIEW}: {W}x{H}, cached={gb.meta['cached']}, "
@@ -95,12 +74,11 @@ print(f"{scene.name} view {VIEW}: {W}x{H}, cached={gb.meta['cached']}, "
 # The shader scales its ring offsets by `(W / 1024, H / 768)`, tuned for a 1024x768 target. At
 # a few dozen pixels that rounds every offset to 0 (every sample would be the centre pixel), so
 # at small sizes pass an explicit `kernel_scale`. Here it is the scale whose outermost ring spans
-# the scene's AO radius projected to pixels, as the fitting app chooses it.
+# the scene's AO radius projected to pixels, as the fitting app chooses it (the set-up computed
+# it: `fit.solve.kernel_scale_candidates` of `fit.app.projected_radius_px`).
 
 # %%
-target = target_from_gbuffer(gb, scene_effects(scene), scene.stem(VIEW))
-radius_px = projected_radius_px(scene.views[VIEW].fov, target, float(gb.meta["radius"]))
-KS = kernel_scale_candidates(radius_px, QUALITY, W, factors=(1.0,))[0]
+radius_px, KS = nb.scene_view.radius_px, nb.scene_view.kernel_scale
 print(f"shader default kernel scale at {W}x{H}: {hdao_diff.default_kernel_scale(W, H)}")
 print(f"AO radius {gb.meta['radius']} world units is about {radius_px:.1f} px: kernel scale {KS}")
 rec = pattern.recipe(QUALITY, KS)
@@ -156,7 +134,7 @@ for ax, (img, title, cmap, lim) in zip(axes, panels, strict=True):
     fig.colorbar(im, ax=ax, fraction=0.046)
 fig.suptitle("HDAO before any fitting, next to the ray-traced AO it should approach")
 fig.tight_layout()
-show(fig, "ao.png")
+nb.show(fig, "ao.png")
 
 # %% [markdown]
 # ## The valleys it found
@@ -192,7 +170,7 @@ for q in range(1, QUALITY + 1):
 for ax in axes:
     ax.axis("off")
 fig.tight_layout()
-show(fig, "valleys.png")
+nb.show(fig, "valleys.png")
 ring_shares = [float(((sums[q] - sums[q - 1]) / (totals[q] - totals[q - 1]))[finite].mean())
                for q in range(1, QUALITY + 1)]
 print("mean weighted valley share per ring (valid pixels):",
@@ -212,7 +190,7 @@ sweeps = {
     "reject_radius": [params["reject_radius"] * f for f in (0.14, 0.5, 1.0, 2.0)],
     "accept_radius": [0.0, 0.00312, 0.03, 0.1],
     "intensity": [0.5, 1.0, 2.14, 5.0],
-    "quality": [1, 2, 3, 4],
+    "quality": list(hdao_diff.QUALITIES),
     "kernel_scale": [KS[0] * f for f in (0.5, 1.0, 1.5, 2.0)],
 }
 
@@ -237,7 +215,7 @@ for i, (name, values) in enumerate(sweeps.items()):
         axes[i, j].set_title(f"{name} = {label}\nmean AO {mean_ao[name][-1]:.3f}", fontsize=8)
         axes[i, j].axis("off")
 fig.tight_layout()
-show(fig, "parameters.png")
+nb.show(fig, "parameters.png")
 
 # %% [markdown]
 # The mean AO over valid pixels moves the way the text above says: more intensity and a larger
@@ -251,4 +229,4 @@ for name, values in mean_ao.items():
 assert all(np.diff(mean_ao["intensity"]) <= 1e-6), "more intensity must not brighten"
 assert all(np.diff(mean_ao["reject_radius"]) <= 1e-6), "a larger reject radius must not brighten"
 assert all(np.diff(mean_ao["accept_radius"]) >= -1e-6), "a larger accept radius must not darken"
-print(f"notebook ran in {time.perf_counter() - t_start:.1f} s")
+print(f"notebook ran in {nb.elapsed():.1f} s")

@@ -41,32 +41,23 @@ OUT = "out/notebooks/02_fit_a_scene"
 # %%
 import json
 import time
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
-from IPython.display import Image, display
 
 import hdao_diff
 import hdao_diff.torch as hdt
 from fit.app import fit_problems, scene_problem
+from fit.notebook import notebook_setup
 from fit.objective import param_names
 from fit.report import evaluate
 from fit.solve import kernel_scale_candidates
 
-ROOT = next((p for p in (Path.cwd(), *Path.cwd().parents) if (p / "pyproject.toml").is_file()),
-            Path.cwd())
-out_dir = ROOT / OUT
-out_dir.mkdir(parents=True, exist_ok=True)
-t_start = time.perf_counter()
-
-
-def show(fig, name):
-    """Save a figure under OUT and display the PNG (whatever matplotlib's backend is)."""
-    fig.savefig(out_dir / name, dpi=80)
-    plt.close(fig)
-    display(Image(filename=str(out_dir / name)))
+# the shared set-up: root, output folder, show(); this notebook renders through scene_problem
+# below (every view of the scene, as hdao-fit does)
+nb = notebook_setup(OUT)
+out_dir = nb.out_dir
 
 # %% [markdown]
 # ## Ground truth
@@ -77,7 +68,7 @@ def show(fig, name):
 
 # %%
 problem = scene_problem(SCENE, resolution=RESOLUTION, spp=SPP, views=VIEWS,
-                        cache=str(ROOT / CACHE), progress=False)
+                        cache=str(nb.path(CACHE)), progress=False)
 for name, t, r in zip(problem.view_names, problem.targets, problem.radii_px, strict=True):
     print(f"{name}: {t.shape[1]}x{t.shape[0]}, {int(np.asarray(t.counted).sum())} counted pixels, "
           f"AO radius about {r:.1f} px")
@@ -144,7 +135,7 @@ for i, t in enumerate(problem.targets):
         fig.colorbar(im, ax=ax, fraction=0.046)
 fig.suptitle(f"{SCENE}, quality {QUALITY}, kernel scale {ks[0]:g}")
 fig.tight_layout()
-show(fig, "comparison.png")
+nb.show(fig, "comparison.png")
 print(f"hard MSE {m_d['mse']:.5f} -> {m_f['mse']:.5f}, SSIM {m_d['ssim']:.3f} -> "
       f"{m_f['ssim']:.3f}")
 if GRID:  # the grid scored at the same kernel scale, with the same loss
@@ -194,7 +185,7 @@ ax[1].set_xlabel("kernel scale candidate")
 ax[1].set_ylabel("best hard MSE of the scan (run.json `searched`)")
 ax[1].set_title("kernel-scale search")
 fig.tight_layout()
-show(fig, "stages.png")
+nb.show(fig, "stages.png")
 for s in stages:
     print(f"T={s['temperature']:<5g} steps {s['steps']:>3}  soft loss {s['loss']:.5f}  "
           f"hard MSE {s['hard_mse']:.5f}  ({s['result']})")
@@ -221,4 +212,4 @@ with torch.no_grad():
 differs = np.abs(ao_module - img_f[0]) > 1e-4
 print(f"torch module vs the fit's JAX image: {differs.mean():.2%} of pixels differ by > 1e-4")
 assert differs.mean() < 0.01
-print(f"notebook ran in {time.perf_counter() - t_start:.1f} s")
+print(f"notebook ran in {nb.elapsed():.1f} s")

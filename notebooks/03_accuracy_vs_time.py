@@ -37,25 +37,15 @@ OUT = "out/notebooks/03_accuracy_vs_time"
 import json
 import subprocess
 import sys
-import time
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from IPython.display import Image, Markdown, display
+from IPython.display import Markdown, display
 
-ROOT = next((p for p in (Path.cwd(), *Path.cwd().parents) if (p / "pyproject.toml").is_file()),
-            Path.cwd())
-out_dir = ROOT / OUT
-out_dir.mkdir(parents=True, exist_ok=True)
-t_start = time.perf_counter()
+from fit.notebook import notebook_setup
 
-
-def show(fig, name):
-    """Save a figure under OUT and display the PNG (whatever matplotlib's backend is)."""
-    fig.savefig(out_dir / name, dpi=80)
-    plt.close(fig)
-    display(Image(filename=str(out_dir / name)))
+nb = notebook_setup(OUT)  # the shared set-up (root, output folder, show); nothing to render
+ROOT = nb.root
 
 
 # %%
@@ -130,7 +120,7 @@ ax.set_yscale("log")
 ax.set_title("forward time per effect combination")
 ax.legend(fontsize=7)
 fig.tight_layout()
-show(fig, "tradeoff.png")
+nb.show(fig, "tradeoff.png")
 
 # %% [markdown]
 # ## Which quality level for which budget
@@ -229,7 +219,7 @@ axes[1].set_xlabel("spp")
 axes[1].set_ylabel("Mitsuba render seconds")
 axes[1].set_title("ground-truth cost")
 fig.tight_layout()
-show(fig, "groundtruth.png")
+nb.show(fig, "groundtruth.png")
 halving = [
     (a["spp"], b["spp"], a["rms_vs_reference"] / b["rms_vs_reference"])
     for a, b in zip(entries, entries[1:], strict=False)
@@ -237,4 +227,4 @@ halving = [
 for a, b, r in halving:
     print(f"{a} -> {b} spp ({b / a:g}x the rays): RMS error {r:.2f}x lower "
           f"(1/sqrt(spp) predicts {np.sqrt(b / a):.2f}x)")
-print(f"notebook ran in {time.perf_counter() - t_start:.1f} s")
+print(f"notebook ran in {nb.elapsed():.1f} s")

@@ -36,9 +36,15 @@ LEARNING_RATE = 0.1  # Adam, on the unconstrained parameters
 CACHE = "out/cache/notebooks"  # relative to the repo root
 OUT = "out/notebooks/04_learning_pipeline"
 
+# %% [markdown]
+# ## Data: camera Z in, ray-traced AO as the target
+#
+# `fit.notebook.notebook_setup` renders the view (or loads it from the cache). The kernel scale
+# is a fixed option, not a parameter (it picks whole texels): the one whose outermost ring spans
+# the scene's projected AO radius.
+
 # %%
 import time
-from pathlib import Path
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -46,45 +52,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 import optax
 import torch
-from IPython.display import Image, display
 
 import hdao_diff.jax as hdj
 import hdao_diff.torch as hdt
-from fit import groundtruth
-from fit.app import projected_radius_px, scene_effects
-from fit.objective import target_from_gbuffer
-from fit.scenes import get_scene
-from fit.solve import kernel_scale_candidates
+from fit.notebook import notebook_setup
 
-ROOT = next((p for p in (Path.cwd(), *Path.cwd().parents) if (p / "pyproject.toml").is_file()),
-            Path.cwd())
-out_dir = ROOT / OUT
-out_dir.mkdir(parents=True, exist_ok=True)
-t_start = time.perf_counter()
-
-
-def show(fig, name):
-    """Save a figure under OUT and display the PNG (whatever matplotlib's backend is)."""
-    fig.savefig(out_dir / name, dpi=80)
-    plt.close(fig)
-    display(Image(filename=str(out_dir / name)))
-
-
-# %% [markdown]
-# ## Data: camera Z in, ray-traced AO as the target
-#
-# The kernel scale is a fixed option, not a parameter (it picks whole texels): the one whose
-# outermost ring spans the scene's projected AO radius.
-
-# %%
-scene = get_scene(SCENE)
-gb = groundtruth.render_cached(scene, VIEW, RESOLUTION, SPP, None, 0, ROOT / CACHE,
-                               progress=False)
-target = target_from_gbuffer(gb, scene_effects(scene), scene.stem(VIEW))
+nb = notebook_setup(OUT, scene=SCENE, view=VIEW, resolution=RESOLUTION, spp=SPP,
+                    quality=QUALITY, cache=CACHE)
+scene, gb, target = nb.scene_view.scene, nb.scene_view.gbuffer, nb.scene_view.target
+KS = nb.scene_view.kernel_scale
 H, W = gb.z.shape
-KS = kernel_scale_candidates(
-    projected_radius_px(scene.views[VIEW].fov, target, float(gb.meta["radius"])), QUALITY, W,
-    factors=(1.0,))[0]
 counted = np.asarray(target.counted)  # valid (not sky) pixels
 print(f"{scene.name} view {VIEW}: {W}x{H}, {int(counted.sum())} counted pixels, kernel scale {KS}")
 
@@ -132,7 +109,8 @@ def hard_mse_torch(values):
 
 torch_hard = (hard_mse_torch(torch_values[0]), hard_mse_torch(torch_values[-1]))
 print(f"hard-mode MSE: start {torch_hard[0]:.5f} -> learned {torch_hard[1]:.5f}")
-model.save_params(out_dir / "learned_params.json", resolution=(W, H))  # the size KS was chosen at
+# at the size KS was chosen at
+model.save_params(nb.out_dir / "learned_params.json", resolution=(W, H))
 
 # %% [markdown]
 # ## JAX: equinox module + optax
@@ -194,7 +172,7 @@ for ax, name in zip(axes[1:], learned, strict=True):
     ax.set_title(name)
     ax.legend(fontsize=8)
 fig.tight_layout()
-show(fig, "training.png")
+nb.show(fig, "training.png")
 
 print(f"{'':>14}  {'start':>9}  {'torch':>9}  {'JAX':>9}")
 for name in learned:
@@ -214,7 +192,7 @@ for name in learned:
 # the image an engine would show.
 
 # %%
-jax_hard = hdj.HDAO.from_params(out_dir / "learned_params.json")  # temperature None: exact
+jax_hard = hdj.HDAO.from_params(nb.out_dir / "learned_params.json")  # temperature None: exact
 start = np.asarray(hdj.HDAO(quality=QUALITY, kernel_scale=KS)(z_j))
 after = np.asarray(jax_hard(z_j))
 fig, axes = plt.subplots(1, 3, figsize=(10, 3.4))
@@ -226,6 +204,6 @@ for ax, img, title in zip(axes, (start, after, gb.ao), (
     ax.set_title(title, fontsize=9)
     ax.axis("off")
 fig.tight_layout()
-show(fig, "before_after.png")
+nb.show(fig, "before_after.png")
 np.testing.assert_allclose(np.mean((after - gb.ao)[counted] ** 2), torch_hard[1], rtol=1e-3)
-print(f"notebook ran in {time.perf_counter() - t_start:.1f} s")
+print(f"notebook ran in {nb.elapsed():.1f} s")
