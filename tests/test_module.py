@@ -1,71 +1,31 @@
-"""The HDAO modules (torch nn.Module, equinox Module) and the params.json format they load.
+"""The torch HDAO module (nn.Module), kornia-style: smoke, cardinality, exceptions, module equals
+function, storage, gradients, optimisation, state dicts, kernel-scale rescaling, blur, compile.
 
-kornia-style classes: smoke, cardinality, exception, module equals function, gradients,
-optimisation, round-trips, kernel-scale rescaling, blur, compile; then the equinox module.
-Images are 16 x 16 (one 32 x 32 and one 16 x 32 for rescaling, torch only), quality 2 with an
-explicit kernel scale, so each case is a few milliseconds and JAX compiles few shapes.
+Images are 16 x 16 (one 32 x 32 and one 16 x 32 for rescaling), quality 2 with an explicit
+kernel scale, so each case is a few milliseconds. The params.json format: tests/test_params_file.py;
+the equinox module: tests/test_module_jax.py.
 """
 
 from __future__ import annotations
 
-import functools
-import json
 import math
 
 import numpy as np
 import pytest
 
 from hdao_diff import (
-    OPTIONAL_KEYS,
-    REQUIRED_KEYS,
     DTypeError,
     ParameterError,
     ShapeError,
     check_param_value,
-    default_kernel_scale,
     from_unconstrained,
-    load_params,
-    rescale_kernel_scale,
-    save_params,
     to_unconstrained,
 )
 from tests.helpers import scenes
+from tests.helpers.modules import ALL, FAR, KW, NEAR, OTHER, SOFT, batch, encode, params_dict
 
 torch = pytest.importorskip("torch")
 import hdao_diff.torch as hdt  # noqa: E402
-
-KW = dict(quality=2, kernel_scale=(1.0, 1.0))
-SOFT = 0.3
-ALL = ("reject_radius", "accept_radius", "intensity", "normal_scale", "accept_angle")
-# Parameters of synthetic targets: away from the sample's defaults (0.07, 0.00312, 2.14, 0.3, 0.98).
-OTHER = dict(reject_radius=0.15, accept_radius=0.006, intensity=3.5, normal_scale=0.1,
-             accept_angle=0.9)
-NEAR, FAR = 0.5, 20.0
-
-
-@functools.cache
-def scene(seed: int = 11, sky: bool = True):
-    """(z, normals, mask) numpy: 16 x 16 float32 camera Z, (3, 16, 16) normals, bool mask."""
-    z = scenes.random_field(16, 16, seed=seed)
-    if sky:
-        z = scenes.add_sky(z, "corner")
-    n = scenes.normals_from_depth(z)
-    n[:, :8] += 0.3 * np.random.default_rng(seed).standard_normal((3, 8, 16))  # rough half
-    return z.astype(np.float32), n.astype(np.float32), scenes.random_mask(16, 16, seed=seed)
-
-
-def batch(b: int = 2, sky: bool = True):
-    """(B, 1, H, W) z, (B, 3, H, W) normals, (B, 1, H, W) mask as torch tensors."""
-    items = [scene(11 + i, sky) for i in range(b)]
-    z = torch.from_numpy(np.stack([i[0] for i in items]))[:, None]
-    n = torch.from_numpy(np.stack([i[1] for i in items]))
-    m = torch.from_numpy(np.stack([i[2] for i in items]))[:, None]
-    return z, n, m
-
-
-def encode(z: np.ndarray, kind: str) -> np.ndarray:
-    """Camera Z -> depth buffer values at this module's near and far planes."""
-    return scenes.encode_depth(z, kind, NEAR, FAR)
 
 
 def num(t) -> float:
@@ -76,17 +36,6 @@ def call_fn(z, values, **kw):
     """hdao() with a module's current values."""
     return hdt.hdao(z, values["reject_radius"], values["accept_radius"], values["intensity"],
                     normal_scale=values["normal_scale"], accept_angle=values["accept_angle"], **kw)
-
-
-def params_dict(**over):
-    d = dict(reject_radius=0.1, accept_radius=0.004, intensity=2.5, quality=2,
-             kernel_scale=[1.0, 1.0], resolution=[16, 16], normal_scale=0.25, accept_angle=0.95)
-    d.update(over)
-    return d
-
-
-# --------------------------------------------------------------------------------------------
-# torch
 
 
 class TestSmoke:
@@ -208,42 +157,6 @@ class TestExceptions:
         # a fixed accept radius of 0 or intensity of 0 is valid for the operator
         hdt.HDAO(accept_radius=0.0, intensity=0.0, learnable="reject_radius")
 
-    def test_bad_params_files(self, tmp_path):
-        good = params_dict()
-        load_params(good)
-        cases = [
-            ({k: v for k, v in good.items() if k != "resolution"}, "missing.*resolution"),
-            ({**good, "reject_radus": 0.1}, "unknown.*reject_radus"),
-            ({**good, "intensity": "2.5"}, "intensity"),
-            ({**good, "intensity": float("nan")}, "intensity"),
-            ({**good, "quality": 2.0}, "quality"),
-            ({**good, "kernel_scale": [1.0]}, "kernel_scale"),
-            ({**good, "kernel_scale": ["1", "1"]}, "kernel_scale"),
-            ({**good, "resolution": [16.5, 16]}, "resolution"),
-            ({**good, "resolution": [0, 16]}, "resolution"),
-            ({**good, "accept_angle": 2.0}, "accept_angle"),
-        ]
-        for d, match in cases:
-            with pytest.raises(ParameterError, match=match):
-                load_params(d)
-            with pytest.raises(ParameterError, match=match):
-                hdt.HDAO.from_params(d)
-        bad = tmp_path / "bad.json"
-        bad.write_text("{not json")
-        with pytest.raises(ParameterError, match="not valid JSON"):
-            load_params(bad)
-        bad.write_text("[1, 2]")
-        with pytest.raises(ParameterError, match="JSON object"):
-            load_params(bad)
-        with pytest.raises(ParameterError, match="cannot read"):
-            load_params(tmp_path / "missing.json")
-        with pytest.raises(ParameterError, match="quality.*params file"):
-            hdt.HDAO.from_params(good, quality=4)
-        with pytest.raises(ParameterError, match="unknown"):
-            save_params(tmp_path / "p.json", {**good, "extra": 1})
-        assert not (tmp_path / "p.json").exists()
-
-
 class TestModuleEqualsFunction:
     @pytest.mark.parametrize("temperature", [None, SOFT])
     def test_linear(self, temperature):
@@ -352,32 +265,7 @@ class TestGradients:
         assert losses[-1] < 0.5 * losses[0], losses
 
 
-class TestRoundTrips:
-    def test_from_to_params(self, tmp_path):
-        d = params_dict(mse_default=0.02, mse_fitted=np.float32(0.01), mse_grid=float("nan"),
-                        evaluations=12, scenes=["sphere"], solver_result="successful")
-        m = hdt.HDAO.from_params(d, temperature=SOFT, depth_kind="linear")
-        assert m.kernel_scale == (1.0, 1.0) and m.kernel_scale_resolution == (16, 16)
-        assert m.temperature == SOFT and m.quality == 2
-        p = m.to_params()
-        assert set(p) == set(REQUIRED_KEYS) | set(OPTIONAL_KEYS)
-        for k in p:  # float32 storage: values read back within a float32 ulp or two
-            assert p[k] == (pytest.approx(d[k], rel=3e-7) if isinstance(d[k], float) else d[k])
-        path = tmp_path / "params.json"
-        save_params(path, d)  # what hdao-fit writes, report keys included
-        raw = json.loads(path.read_text())
-        assert raw["mse_grid"] is None and raw["mse_fitted"] == pytest.approx(0.01)
-        assert load_params(path) == load_params(d)
-        assert [f.name for f in tmp_path.iterdir()] == ["params.json"]  # no temp file left
-        z, n, _ = batch()
-        m2 = hdt.HDAO.from_params(path, temperature=SOFT)
-        torch.testing.assert_close(m2(z, normals=n), m(z, normals=n), rtol=0, atol=0)
-        m.save_params(path)  # atomically replaces the file
-        assert load_params(path) == m.to_params()
-        # normal_scale / accept_angle are optional: absent ones keep the defaults
-        d2 = {k: v for k, v in params_dict().items() if k not in OPTIONAL_KEYS}
-        assert hdt.HDAO.from_params(d2).to_params()["accept_angle"] == 0.98
-
+class TestStateDict:
     def test_state_dict(self):
         z, n, _ = batch()
         kw = dict(**KW, depth_kind="linear", temperature=SOFT, learnable=ALL[1:])
@@ -394,13 +282,6 @@ class TestRoundTrips:
 
 
 class TestKernelScale:
-    def test_rescale_function(self):
-        assert rescale_kernel_scale([1.5, 1.5], [256, 192], [512, 384]) == (3.0, 3.0)
-        assert rescale_kernel_scale((1.0, 2.0), (16, 16), (32, 8)) == (2.0, 1.0)
-        for w, h in ((640, 480), (300, 1000)):  # [1, 1] at 1024x768 is the shader's default
-            assert rescale_kernel_scale((1, 1), (1024, 768), (w, h)) == pytest.approx(
-                default_kernel_scale(w, h), rel=1e-15)
-
     def test_from_params_rescales_at_forward(self):
         m = hdt.HDAO.from_params(params_dict(kernel_scale=[1.0, 1.0], resolution=[16, 16]),
                                  temperature=SOFT)
@@ -491,99 +372,3 @@ def test_cuda_matches_cpu():
     out = mc(z.cuda(), normals=n.cuda(), mask=mask.cuda())
     assert out.device.type == "cuda"
     torch.testing.assert_close(out.cpu(), ref, rtol=1e-5, atol=1e-5)
-
-
-# --------------------------------------------------------------------------------------------
-# equinox
-
-
-@pytest.fixture(scope="module")
-def jx():
-    pytest.importorskip("jax")
-    pytest.importorskip("equinox")
-    import equinox as eqx
-    import jax
-    import jax.numpy as jnp
-
-    import hdao_diff.jax as hdj
-
-    return jax, jnp, eqx, hdj
-
-
-@pytest.mark.xdist_group("jax_module")
-class TestEquinox:
-    def test_module_equals_function_and_torch(self, jx):
-        jax, jnp, eqx, hdj = jx
-        z, n, mask = scene()
-        # fitted at 8 x 8 with scale 0.5: rescaled to (1, 1) at 16 x 16
-        d = params_dict(kernel_scale=[0.5, 0.5], resolution=[8, 8], **OTHER)
-        m = hdj.HDAO.from_params(d)
-        v = m.values()
-        out = m(z, normals=n, mask=mask)
-        expected = hdj.hdao(z, v["reject_radius"], v["accept_radius"], v["intensity"], **KW,
-                            normals=n, normal_scale=v["normal_scale"],
-                            accept_angle=v["accept_angle"], mask=mask)
-        assert out.shape == (16, 16)
-        np.testing.assert_array_equal(np.asarray(out), np.asarray(expected))
-        mt = hdt.HDAO.from_params(d)
-        ref = mt(torch.from_numpy(z)[None, None], normals=torch.from_numpy(n)[None],
-                 mask=torch.from_numpy(mask)[None, None])
-        np.testing.assert_allclose(np.asarray(out), ref[0, 0].detach().numpy(), atol=1e-6)
-        p = m.to_params()
-        assert p == mt.to_params()
-        assert hdj.HDAO.from_params(p).to_params() == p
-        color = np.ones((3, 16, 16), np.float32) * 0.5
-        np.testing.assert_allclose(np.asarray(m(z, normals=n, mask=mask, color=color)),
-                                   0.5 * np.asarray(out)[None].repeat(3, 0), rtol=1e-7)
-
-    def test_vmap_and_msaa(self, jx):
-        jax, jnp, eqx, hdj = jx
-        z = np.stack([scene(11)[0], scene(12)[0]])
-        m = hdj.HDAO(**KW, temperature=SOFT)
-        out = jax.vmap(m)(z)
-        assert out.shape == (2, 16, 16)
-        for b in range(2):
-            np.testing.assert_allclose(np.asarray(out[b]), np.asarray(m(z[b])), atol=1e-6)
-        zs = z[0].astype(np.float64)[None] + np.random.default_rng(2).uniform(
-            -0.02, 0.02, (4, 16, 16))
-        depth = encode(zs, "reversed").astype(np.float32)
-        mr = hdj.HDAO(**KW, temperature=SOFT, depth_kind="reversed", near=NEAR, far=FAR)
-        np.testing.assert_allclose(np.asarray(mr(depth)),
-                                   np.asarray(m(zs.min(0).astype(np.float32))), atol=2e-5)
-
-    def test_filter_grad(self, jx):
-        jax, jnp, eqx, hdj = jx
-        z, n, mask = scene()
-        m = hdj.HDAO(**KW, temperature=SOFT, learnable=ALL)
-        assert len(eqx.filter(m, eqx.is_array).u) == 5
-
-        @eqx.filter_jit
-        def grads(mod, depth):
-            def loss(mod, depth):
-                return jnp.mean(mod(depth, normals=n, mask=mask) ** 2)
-
-            return eqx.filter_grad(loss)(mod, depth), jax.grad(loss, argnums=1)(mod, depth)
-
-        gm, gz = grads(m, jnp.asarray(z))
-        for k in ALL:
-            assert np.isfinite(gm.u[k]) and float(gm.u[k]) != 0, k
-        assert np.isfinite(np.asarray(gz)).all() and float(jnp.abs(gz).sum()) > 0
-
-    def test_exceptions(self, jx):
-        jax, jnp, eqx, hdj = jx
-        z, n, _ = scene()
-        m = hdj.HDAO(**KW)
-        cases = [
-            (lambda: hdj.HDAO(blur=True), ParameterError, "blur"),
-            (lambda: hdj.HDAO(learnable=("gain",)), ParameterError, "unknown"),
-            (lambda: hdj.HDAO(depth_kind="hardware"), ParameterError, "near, far"),
-            (lambda: m(np.stack([z] * 3)), ShapeError, "MSAA"),
-            (lambda: m(z[None, None]), ShapeError, "depth"),
-            (lambda: m(np.ones((16, 16), np.int32)), DTypeError, "depth"),
-            (lambda: m(z, color=np.ones((3, 8, 16), np.float32)), ShapeError, "color"),
-            (lambda: hdj.HDAO.from_params({**params_dict(), "gain": 1}), ParameterError,
-             "unknown"),
-        ]
-        for fn, err, match in cases:
-            with pytest.raises(err, match=match):
-                fn()
