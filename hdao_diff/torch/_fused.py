@@ -144,10 +144,11 @@ def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir
 _compiled: dict[str, object] = {}
 
 
-def _impl(name: str, fn, zc: torch.Tensor):
+def _impl(name: str, fn, zc: torch.Tensor, *more: torch.Tensor):
     """The compiled version of fn for large images while inductor works, else fn."""
     if (
         torch.compiler.is_compiling()  # inside a user's torch.compile: let dynamo inline fn
+        or _ops.transformed(zc, *more)  # torch.func's wrapped tensors: the eager ops batch them
         or zc.shape[-1] * zc.shape[-2] < COMPILE_MIN_PIXELS
         or _compiled.get("broken")
     ):
@@ -217,7 +218,11 @@ def _jvp_gather(t, zc, zp, fp, znc, znp, a, r, ia, ir, tzc, tzp, tznc, tznp, tpa
 
 
 class _Gathers(torch.autograd.Function):
-    """occ = sum of the soft gathers; saves only its inputs, recomputes in backward and jvp."""
+    """occ = sum of the soft gathers; saves only its inputs, recomputes in backward and jvp.
+    Every staticmethod is torch operations only, so torch.func.vmap runs them batched
+    (generate_vmap_rule)."""
+
+    generate_vmap_rule = True
 
     @staticmethod
     def forward(rec, zc, zp, fp, znc, znp, a, r, ia, ir):
@@ -242,50 +247,47 @@ class _Gathers(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, G):
-        rec = ctx.rec
-        zc, zp, fp, znc, znp, a, r, ia, ir = ctx.saved_tensors
-        if torch.is_grad_enabled():  # create_graph: differentiate the plain loop instead
-            return (None, *_plain_backward(rec, G, zc, zp, fp, znc, znp, a, r, ia, ir))
-        G = G.contiguous()
-        zc, zp, fp, znc, znp, a, r, ia, ir = (
-            None if x is None else x.detach() for x in (zc, zp, fp, znc, znp, a, r, ia, ir)
-        )
-        fr, planes = _flat_inputs(rec, zc, zp, fp, znc, znp)
-        zc_d, zp_e, _, znc_d, znp_e = planes
-        nrm = znp is not None
-        need = ctx.needs_input_grad[1:]
-        par = any(need[5:])  # a, r, ia, ir: else a depth-only backward, without their terms
-        st = [torch.zeros_like(zc_d), torch.zeros_like(znc_d) if nrm else None,
-              torch.zeros((4, *zc.shape[:-2]), dtype=zc.dtype, device=zc.device) if par else None,
-              torch.zeros_like(zp_e), torch.zeros_like(znp_e) if nrm else None]
-        wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
-        impl = _impl("bwd", _bwd_gather, zc)
-        cut = _kernel.cutoff(_ops, zc)
-        G = fr.to_domain(G)
-        for g, (rx, ry) in enumerate(rec.gathers):
-            args = (*planes, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, fr.p, fr.wp, cut)
-            st = list(_run(impl, _bwd_gather, (G, *st, *args)))
-        g_zc, g_znc, acc, g_zp, g_znp = st
-        g_zc, g_zp = fr.image(g_zc), fr.padded(g_zp)
-        if nrm:
-            g_znc, g_znp = fr.image(g_znc), fr.padded(g_znp)
-        sums = acc.reshape(4, -1).sum(-1).unbind() if par else (None,) * 4
-        grads = [g_zc, g_zp, None, g_znc, g_znp, *sums]
-        return (None, *[gr if n else None for gr, n in zip(grads, need, strict=True)])
+        # ctx.needs_input_grad, not requires_grad: torch.func's transforms wrap the saved
+        # tensors, and only the former tells which gradients the caller asked for
+        return (None, *_backward(ctx.rec, G, ctx.saved_tensors, ctx.needs_input_grad[1:]))
 
 
-def _plain_backward(rec, G, zc, zp, fp, znc, znp, a, r, ia, ir):
-    """Double-backward route: the shared kernel's loop under autograd, with create_graph."""
-    inputs = (zc, zp, fp, znc, znp, a, r, ia, ir)
-    pl = _kernel.Planes.of(rec.pad, zc, zp, fp, znc, znp)
-    occ = _kernel.plain_gather_loop(_ops, pl, rec, a, r, (ia, ir))
-    idx = [i for i, x in enumerate(inputs) if isinstance(x, torch.Tensor) and x.requires_grad]
-    got = torch.autograd.grad(occ, [inputs[i] for i in idx], G, create_graph=True,
-                              allow_unused=True)
-    out = [None] * len(inputs)
-    for i, gr in zip(idx, got, strict=True):
-        out[i] = gr
-    return out
+def _backward(rec: Recipe, G, saved, need):
+    """The gradients of `_Gathers`' inputs (None where not needed) for the cotangent G.
+
+    With grad mode off (a first-order backward) it runs on detached inputs, compiled on large
+    images. With grad mode on (create_graph=True, and every reverse transform of torch.func,
+    which records the backward for what may differentiate it next) the same arithmetic runs
+    eagerly on the saved tensors themselves: the gradients are then differentiable functions
+    of the inputs and of G, and a second derivative (gradgradcheck, grad of grad, hessian) is
+    the derivative of this closed form, with no autograd call inside the backward."""
+    live = torch.is_grad_enabled()
+    if not live:
+        G = G.detach()
+        saved = [None if x is None else x.detach() for x in saved]
+    zc, zp, fp, znc, znp, a, r, ia, ir = saved
+    G = G.contiguous()
+    fr, planes = _flat_inputs(rec, zc, zp, fp, znc, znp)
+    zc_d, zp_e, _, znc_d, znp_e = planes
+    nrm = znp is not None
+    par = any(need[5:])  # a, r, ia, ir: else a depth-only backward, without their terms
+    st = [torch.zeros_like(zc_d), torch.zeros_like(znc_d) if nrm else None,
+          torch.zeros((4, *zc.shape[:-2]), dtype=zc.dtype, device=zc.device) if par else None,
+          torch.zeros_like(zp_e), torch.zeros_like(znp_e) if nrm else None]
+    wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)
+    impl = _bwd_gather if live else _impl("bwd", _bwd_gather, zc, G)
+    cut = _kernel.cutoff(_ops, zc)
+    G = fr.to_domain(G)
+    for g, (rx, ry) in enumerate(rec.gathers):
+        args = (*planes, a, r, ia, ir, wts[g], rx + _BIAS, ry + _BIAS, fr.p, fr.wp, cut)
+        st = list(_run(impl, _bwd_gather, (G, *st, *args)))
+    g_zc, g_znc, acc, g_zp, g_znp = st
+    g_zc, g_zp = fr.image(g_zc), fr.padded(g_zp)
+    if nrm:
+        g_znc, g_znp = fr.image(g_znc), fr.padded(g_znp)
+    sums = acc.reshape(4, -1).sum(-1).unbind() if par else (None,) * 4
+    grads = [g_zc, g_zp, None, g_znc, g_znp, *sums]
+    return [gr if n else None for gr, n in zip(grads, need, strict=True)]
 
 
 def gather_loop(ops, pl: _kernel.Planes, rec: Recipe, accept, reject, soft):

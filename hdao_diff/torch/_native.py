@@ -18,13 +18,19 @@ each call runs on torch.get_num_threads() of the library's threads.
 from __future__ import annotations
 
 import ctypes
+from dataclasses import dataclass
 
 import torch
 
 from .. import _dispatch, _kernel
+from .._errors import ShapeError
 from .._native import NPARAM, _check, make_config
 from .._pattern import Recipe
 from . import _ops
+
+# Loaded (or its absence recorded) at import: torch.compile cannot trace the load (ctypes
+# defines classes), and a first call inside a compiled region would.
+_dispatch.native_library()
 
 
 def _ptr(t: torch.Tensor | None) -> int | None:
@@ -62,10 +68,12 @@ def _forward(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor |
             soft: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """AO (B, H, W) of the prepared operands (see the module docstring) and the residual
     res (B, 2, H, W) the VJP reuses."""
+    ao, res = _forward_outputs(z)
+    if z.shape[0] == 0:  # an empty batch: nothing to compute
+        return ao, res
     lib = _dispatch.native_library(required=True)
     z, normals, params, offsets, weights = _dense(z, normals, params, offsets, weights)
     m = _mask_ptr(mask)
-    ao, res = _forward_outputs(z)
     cfg = _config(z, normals, m, offsets, weights, total, soft)
     _check(lib, _entry(lib, "forward_res", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
@@ -95,11 +103,13 @@ def _vjp(g: torch.Tensor, z: torch.Tensor, normals: torch.Tensor | None,
     """(g_z (B, H, W), g_normals (B, 3, H, W), g_params (B, 6)) for the cotangent g (B, H, W),
     reusing the forward's residual res of the same inputs; an output not needed is an empty
     tensor."""
+    gz, gn, gp = _vjp_outputs(z, normals, need_z, need_normals, need_params)
+    if z.shape[0] == 0:
+        return gz, gn, gp
     lib = _dispatch.native_library(required=True)
     g, z, normals, params, offsets, weights, res = _dense(g, z, normals, params, offsets,
                                                           weights, res)
     m = _mask_ptr(mask)
-    gz, gn, gp = _vjp_outputs(z, normals, need_z, need_normals, need_params)
     cfg = _config(z, normals, m, offsets, weights, total, soft)
     _check(lib, _entry(lib, "vjp_res", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
@@ -163,6 +173,8 @@ def jvp_op(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | N
            t_params: torch.Tensor | None) -> torch.Tensor:
     """The tangent of ao (B, H, W) for one tangent per input laid out like it (None: zero),
     in one native call (an op, so that functorch hands it plain tensors)."""
+    if z.shape[0] == 0:
+        return torch.empty_like(z)
     lib = _dispatch.native_library(required=True)
     z, normals, params, offsets, weights = _dense(z, normals, params, offsets, weights)
     tz, tn, tp = _dense(t_z, t_normals if normals is not None else None, t_params)
@@ -187,15 +199,95 @@ def _(z, normals, mask, params, offsets, weights, total, soft, t_z, t_normals, t
     return torch.empty_like(z)
 
 
+# --- torch.func.vmap of the ops: the vmapped dim joins the kernel's own batch dim ------------
+
+
+def _items(x, d, v):
+    """x laid out (B, ...) per vmapped item, with its vmapped dim d (None: shared by the V items)
+    folded into the batch: (V * B, ...)."""
+    if x is None:
+        return None
+    x = x.expand(v, *x.shape) if d is None else x.movedim(d, 0)
+    return x.reshape(-1, *x.shape[2:])
+
+
+def _param_items(p, d, v, b):
+    """Parameters (6,) or (B, 6) per vmapped item as (V * B, 6): one row per batch item."""
+    if p is None:
+        return None
+    p = p.expand(v, *p.shape) if d is None else p.movedim(d, 0)
+    if p.dim() == 2:  # shared by the batch
+        p = p[:, None].expand(v, b, NPARAM)
+    return p.reshape(v * b, NPARAM)
+
+
+def _batch(z, d):
+    """B, the kernel's batch size of each vmapped item."""
+    return z.shape[1 if d == 0 else 0] if d is not None else z.shape[0]
+
+
+def _recipe_unbatched(in_dims):
+    if any(d is not None for d in in_dims):
+        raise ShapeError("hdao_diff native ops: the recipe (offsets, weights) cannot be vmapped")
+
+
+def _unfold(x, v):
+    return x.reshape(v, -1, *x.shape[1:])
+
+
+@hdao_op.register_vmap
+def _(info, in_dims, z, normals, mask, params, offsets, weights, total, soft):
+    dz, dn, dm, dp, do, dw = in_dims[:6]
+    _recipe_unbatched((do, dw))
+    v, b = info.batch_size, _batch(z, dz)
+    ao, res = hdao_op(_items(z, dz, v), _items(normals, dn, v), _items(mask, dm, v),
+                      _param_items(params, dp, v, b), offsets, weights, total, soft)
+    return (_unfold(ao, v), _unfold(res, v)), (0, 0)
+
+
+@vjp_op.register_vmap
+def _(info, in_dims, g, z, normals, mask, params, offsets, weights, total, soft, res, need_z,
+      need_normals, need_params):
+    dg, dz, dn, dm, dp, do, dw = in_dims[:7]
+    _recipe_unbatched((do, dw))
+    v, b = info.batch_size, _batch(z, dz)
+    gz, gn, gp = vjp_op(_items(g, dg, v), _items(z, dz, v), _items(normals, dn, v),
+                        _items(mask, dm, v), _param_items(params, dp, v, b), offsets, weights,
+                        total, soft, _items(res, in_dims[9], v), need_z, need_normals,
+                        need_params)
+    outs = [(_unfold(x, v), 0) if x.numel() or x.dim() > 1 else (x, None) for x in (gz, gn, gp)]
+    return tuple(o for o, _ in outs), tuple(d for _, d in outs)
+
+
+@jvp_op.register_vmap
+def _(info, in_dims, z, normals, mask, params, offsets, weights, total, soft, t_z, t_normals,
+      t_params):
+    dz, dn, dm, dp, do, dw = in_dims[:6]
+    _recipe_unbatched((do, dw))
+    v, b = info.batch_size, _batch(z, dz)
+    t_ao = jvp_op(_items(z, dz, v), _items(normals, dn, v), _items(mask, dm, v),
+                  _param_items(params, dp, v, b), offsets, weights, total, soft,
+                  _items(t_z, in_dims[8], v), _items(t_normals, in_dims[9], v),
+                  _param_items(t_params, in_dims[10], v, b))
+    return _unfold(t_ao, v), 0
+
+
+# --- eager: reverse and forward mode, and what differentiates them again ----------------------
+
+
 class _Native(torch.autograd.Function):
-    """The op in eager: reverse mode through the VJP op, forward mode through the JVP kernel,
-    double backward through the plain loop."""
+    """The op in eager: reverse mode through the VJP kernel (`_NativeVJP`), forward mode through
+    the JVP kernel. Under torch.func the ops run instead of their functions (their vmap rules
+    batch them; generate_vmap_rule vmaps these staticmethods)."""
+
+    generate_vmap_rule = True
 
     @staticmethod
     def forward(z, normals, mask, params, rec, temperature):
-        # the op's function itself: in eager the dispatcher adds nothing but, on its first
-        # call, the import of torch._dynamo (seconds); torch.func hands forward plain tensors
-        return _forward(z, normals, mask, params, *_recipe(rec), temperature is not None)
+        # in plain eager the op's function itself: the dispatcher adds nothing but, on its
+        # first call, the import of torch._dynamo (seconds)
+        fwd = hdao_op if _ops.transformed(z, normals, params) else _forward
+        return fwd(z, normals, mask, params, *_recipe(rec), temperature is not None)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
@@ -208,14 +300,19 @@ class _Native(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g, _g_res):
         z, normals, mask, params, res = ctx.saved_tensors
-        needs = (ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[3])
-        if torch.is_grad_enabled() and any(x is not None and x.requires_grad
-                                           for x in (z, normals, params)):
-            # create_graph: differentiate the plain loop instead
-            return (*_plain_grads(ctx.rec, ctx.temperature, g, z, normals, mask, params, needs),
-                    None, None)
-        gz, gn, gp = _grads(g, z, normals, mask, params, res, *_recipe(ctx.rec),
-                            ctx.temperature is not None, needs, vjp=_vjp)
+        n = ctx.needs_input_grad
+        needs = (n[0], n[1] and normals is not None, n[3])
+        if not any(needs):
+            return None, None, None, None, None, None
+        if torch.is_grad_enabled():
+            # create_graph=True, or a torch.func reverse transform: gradients that can be
+            # differentiated again
+            got = iter(_NativeVJP.apply(g, z, normals, mask, params, res,
+                                        _Static(ctx.rec, ctx.temperature, needs)))
+            gz, gn, gp = (next(got) if k else None for k in needs)
+        else:
+            gz, gn, gp = _grads(g, z, normals, mask, params, res, *_recipe(ctx.rec),
+                                ctx.temperature is not None, needs, vjp=_vjp)
         return gz, gn, None, gp, None, None
 
     @staticmethod
@@ -225,6 +322,81 @@ class _Native(torch.autograd.Function):
                        ctx.temperature is not None, tz, tn, tp), None)
 
 
+@dataclass(frozen=True)
+class _Static:
+    """`_NativeVJP`'s constant operands, as one object: torch.func's vmap of a jvp rule takes
+    every argument for a single pytree leaf."""
+
+    rec: Recipe
+    temperature: float | None
+    needs: tuple[bool, bool, bool]  # gradients of z, normals, params
+
+
+class _NativeVJP(torch.autograd.Function):
+    """The gradients the VJP kernel gives (of z, normals, params, as `needs` says) as a
+    differentiable function of (g, z, normals, params). The kernel has first derivatives only:
+    this function's own derivatives (second derivatives of the operator) are those of the
+    plain loop's VJP, taken by torch.func."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(g, z, normals, mask, params, res, st):
+        vjp = vjp_op if _ops.transformed(g, z, normals, params) else _vjp
+        got = _grads(g, z, normals, mask, params, res, *_recipe(st.rec),
+                     st.temperature is not None, st.needs, vjp=vjp)
+        return tuple(x for x in got if x is not None)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        g, z, normals, mask, params, _res, st = inputs
+        ctx.save_for_backward(g, z, normals, mask, params)
+        ctx.save_for_forward(g, z, normals, mask, params)
+        ctx.st, ctx.has_normals = st, normals is not None
+
+    @staticmethod
+    def backward(ctx, *cotangents):
+        f, primals = _plain_vjp(ctx)
+        cots = tuple(torch.zeros_like(x) if c is None else c
+                     for c, x in zip(cotangents, f(*primals), strict=True))
+        return _scatter(ctx, torch.func.vjp(f, *primals)[1](cots))
+
+    @staticmethod
+    def jvp(ctx, tg, tz, tn, _tm, tp, *_rest):
+        f, primals = _plain_vjp(ctx)
+        given = (tg, tz, tn, tp) if ctx.has_normals else (tg, tz, tp)
+        tangents = tuple(torch.zeros_like(x) if t is None else t
+                         for t, x in zip(given, primals, strict=True))
+        return torch.func.jvp(f, primals, tangents)[1]
+
+
+def _plain_vjp(ctx):
+    """(f, primals): f(g, z, [normals,] params) = the needed gradients by the plain loop's VJP,
+    at the saved primals (normals only when given)."""
+    g, z, normals, mask, params = ctx.saved_tensors
+    rec, t, needs = ctx.st.rec, ctx.st.temperature, ctx.st.needs
+
+    def plain(z, *np_):
+        return _plain(rec, t, z, np_[0] if len(np_) == 2 else None, mask, np_[-1])
+
+    def f(g, *x):
+        got = iter(torch.func.vjp(plain, *x)[1](g))
+        if normals is None:
+            got = iter((next(got), None, next(got)))
+        return tuple(y for y, k in zip(got, needs, strict=True) if k)
+
+    return f, (g, z, *(() if normals is None else (normals,)), params)
+
+
+def _scatter(ctx, grads):
+    """_NativeVJP.backward's return: the gradients of (g, z, [normals,] params) in its inputs'
+    places."""
+    grads = list(grads)
+    gn = grads.pop(2) if ctx.has_normals else None
+    gg, gz, gp = grads
+    return gg, gz, gn, None, gp, None, None
+
+
 def _recipe(rec: Recipe):
     """offsets, weights and total of a recipe as the op's operands."""
     return (torch.tensor(rec.gathers, dtype=torch.int32).reshape(-1, 2),
@@ -232,7 +404,7 @@ def _recipe(rec: Recipe):
 
 
 def _plain(rec, temperature, z, normals, mask, params):
-    """The shared kernel's plain loop on the op's operands (double backward)."""
+    """The shared kernel's plain loop on the op's operands (the derivatives the kernel lacks)."""
     p = params.unbind(-1)
     if params.dim() == 2:  # per-item parameters broadcast over (H, W)
         p = [x[:, None, None] for x in p]
@@ -241,15 +413,6 @@ def _plain(rec, temperature, z, normals, mask, params):
         normal_scale=None if normals is None else p[3],
         accept_angle=None if normals is None else p[4],
         mask=mask, temperature=temperature, gather_loop=_kernel.plain_gather_loop)
-
-
-def _plain_grads(rec, temperature, g, z, normals, mask, params, needs):
-    inputs = [x for x, n in zip((z, normals, params), needs, strict=True) if n]
-    ao = _plain(rec, temperature, z, normals, mask, params)
-    got = iter(torch.autograd.grad(ao, inputs, g, create_graph=True, allow_unused=True,
-                                   materialize_grads=True))
-    gz, gn, gp = (next(got) if n else None for n in needs)
-    return gz, gn, None, gp
 
 
 def hdao(z, rec: Recipe, reject, accept, intensity, *, normals=None, normal_scale=None,

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch._C import _functorch
 
-from .._checks import bad_values, check_float, compute_dtype_name
+from .._checks import bad_values, check_float, compute_dtype_name, compute_value
 from .._errors import NonFiniteError, ShapeError
 from .._params import check_param_value, check_temperature
 
@@ -67,9 +68,27 @@ def compute_dtype(t: torch.Tensor) -> torch.dtype:
     return getattr(torch, compute_dtype_name(str(t.dtype).removeprefix("torch.")))
 
 
+def transformed(*ts) -> bool:
+    """Inside a torch.func transform: its tensors are wrappers, with no storage of their own
+    (what the native kernel's pointers and inductor's compiled functions need)."""
+    return _functorch.peek_interpreter_stack() is not None or any(
+        isinstance(t, torch.Tensor) and _functorch.is_functorch_wrapped_tensor(t) for t in ts)
+
+
+def vmapped() -> bool:
+    """Inside torch.func.vmap (also as jacrev, jacfwd, hessian): a value is a batch of values."""
+    stack = _functorch.get_interpreter_stack() or ()
+    return any(i.key() == _functorch.TransformType.Vmap for i in stack)
+
+
 def eager() -> bool:
-    """Value checks (NaN, parameter ranges) need host syncs and would break a compiled graph."""
-    return not torch.compiler.is_compiling()
+    """Value checks (NaN, parameter ranges) need host syncs: they would break a compiled graph,
+    and under vmap a value is a batch that no Python branch can test item by item."""
+    return not torch.compiler.is_compiling() and not vmapped()
+
+
+def dtype_name(t: torch.Tensor) -> str:
+    return str(t.dtype).removeprefix("torch.")
 
 
 def float_input(name: str, t: object, dtype: torch.dtype | None = None) -> torch.Tensor:
@@ -89,9 +108,16 @@ def no_nan(name: str, t: torch.Tensor, finite: bool = False) -> torch.Tensor:
 
 
 def temperature(value, like: torch.Tensor) -> float | None:
-    """None or a float > 0 (a Python value: the soft test's scales are host constants)."""
-    del like
-    return check_temperature(value)
+    """None or a float > 0 (a Python value: the soft test's scales are host constants), checked
+    as the compute dtype holds it."""
+    if torch.compiler.is_compiling():
+        # dynamic=True traces a float option as a symbol, which no Python test can branch on;
+        # HDAO checked its temperature at construction
+        return value
+    t = check_temperature(value)
+    if t is None:
+        return None
+    return check_temperature(compute_value("temperature", t, dtype_name(like)))
 
 
 def on_device(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -105,9 +131,13 @@ def scalar(name: str, v, like: torch.Tensor) -> torch.Tensor:
             raise ShapeError(f"{name}: expected a Python float or a 0-d tensor, got shape "
                              f"{tuple(v.shape)}")
         if eager():
-            check_param_value(name, v.detach().reshape(()).item())
+            value = check_param_value(name, v.detach().reshape(()).item())
+            check_param_value(name, compute_value(name, value, dtype_name(like)))
         return v.reshape(()).to(dtype=like.dtype, device=like.device)
-    return torch.as_tensor(check_param_value(name, v), dtype=like.dtype, device=like.device)
+    value = check_param_value(name, v)
+    if not torch.compiler.is_compiling():  # NumPy's cast, which dynamo does not trace
+        value = check_param_value(name, compute_value(name, value, dtype_name(like)))
+    return torch.as_tensor(value, dtype=like.dtype, device=like.device)
 
 
 def checked(named: dict) -> dict:
