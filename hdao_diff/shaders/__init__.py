@@ -8,11 +8,13 @@ was fitted); `validate` compiles and validates one (glslangValidator, spirv-val,
 """
 
 from ._emit import FORMS, LANGUAGES, STAGES, UNIFORM_FIELDS, Variant, emit, emit_variant
+from ._files import SHADER_FILES, write_shaders
 from ._runner import NoAdapterError, Runner, adapter_name, run_shader, validate
 from ._toolchain import ShaderError
 
 __all__ = [
     "FORMS",
+    "SHADER_FILES",
     "LANGUAGES",
     "STAGES",
     "UNIFORM_FIELDS",
@@ -25,4 +27,5 @@ __all__ = [
     "emit_variant",
     "run_shader",
     "validate",
+    "write_shaders",
 ]
