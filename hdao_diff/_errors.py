@@ -19,3 +19,8 @@ class ParameterError(HDAOError, ValueError):
 
 class NonFiniteError(HDAOError, ValueError):
     """NaN (or another forbidden non-finite value) in an input."""
+
+
+class UnsupportedTransformError(HDAOError, NotImplementedError):
+    """A framework transform the chosen kernel cannot serve exactly (the message names the
+    transform and the kernel that serves it)."""

@@ -11,6 +11,8 @@ compared is nonzero.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -21,6 +23,7 @@ func = torch.func
 
 import hdao_diff.torch as hdt  # noqa: E402
 from hdao_diff import kernel_info  # noqa: E402
+from hdao_diff._errors import UnsupportedTransformError  # noqa: E402
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:`torch.jit.script:DeprecationWarning"),
@@ -138,58 +141,121 @@ def _close(got, want, what):
                                    err_msg=f"{what}[{i}]")
 
 
-def _case(transform, kernel, extras):
+def _run(transform, kernel, extras):
+    """(the transform through `kernel`, the same transform by plain autodiff of the
+    definition) of the scene `extras` says."""
     prim, mask = _scene(extras)
-    f, ref = _op(kernel, mask), _op("plain", mask)
+    f = _op(kernel, mask)
     w = _weight(f(*prim).shape)
     args = tuple(range(len(prim)))
+    # Jacobians of the depth and the parameters (the normals' columns: grad, vjp, jvp)
+    jargs = (0, len(prim) - 1)
     if transform == "grad":
-        return func.grad(_loss(f, w), argnums=args)(*prim), _ref_grad(_loss(ref, w), prim)[1]
+        return func.grad(_loss(f, w), argnums=args)(*prim)
     if transform == "vjp":
-        return func.vjp(f, *prim)[1](w), _ref_vjp(ref, prim, w)
+        return func.vjp(f, *prim)[1](w)
     if transform == "jvp":
-        t = _tangents(prim)
-        return func.jvp(f, prim, t)[1], _ref_jvp(ref, prim, t)
+        return func.jvp(f, prim, _tangents(prim))[1]
     if transform in ("jacrev", "jacfwd"):
-        jac = getattr(func, transform)(f, argnums=args)(*prim)
-        return jac, _ref_jacobian(ref, prim)
+        return getattr(func, transform)(f, argnums=jargs)(*prim)
     if transform == "hessian":
-        return (func.hessian(_loss(f, w), argnums=len(prim) - 1)(*prim),
-                _ref_hessian_params(_loss(ref, w), prim))
+        return func.hessian(_loss(f, w), argnums=len(prim) - 1)(*prim)
     if transform == "vmap":
-        xs = _batched(prim)
-        return func.vmap(f)(*xs), torch.stack([ref(*x) for x in zip(*xs, strict=True)])
+        return func.vmap(f)(*_batched(prim))
     if transform == "vmap_grad":
-        xs = _batched(prim)
-        got = func.vmap(func.grad(_loss(f, w), argnums=args))(*xs)
-        rows = [_ref_grad(_loss(ref, w), x)[1] for x in zip(*xs, strict=True)]
-        return got, [torch.stack(c) for c in zip(*rows, strict=True)]
+        return func.vmap(func.grad(_loss(f, w), argnums=args))(*_batched(prim))
     if transform == "vmap_jvp":
-        ts = [_tangents(prim, seed=s) for s in range(V)]
-        tb = tuple(torch.stack(c) for c in zip(*ts, strict=True))
-        got = func.vmap(lambda *t: func.jvp(f, prim, t)[1])(*tb)
-        return got, torch.stack([_ref_jvp(ref, prim, t) for t in ts])
+        tb = tuple(torch.stack(c) for c in zip(*_vtangents(prim), strict=True))
+        return func.vmap(lambda *t: func.jvp(f, prim, t)[1])(*tb)
     if transform == "grad_grad":
         # the Hessian-vector product of the loss: grad of <grad, v>
-        v = _tangents(prim, seed=3)
         inner = func.grad(_loss(f, w), argnums=args)
+        return func.grad(_dot(inner, _tangents(prim, seed=3)), argnums=args)(*prim)
+    if transform == "grad_jvp":
+        # reverse over forward: the gradient of <jvp, w> in the primals
+        t = _tangents(prim)
+        return func.grad(lambda *x: (func.jvp(f, x, t)[1] * w).sum(), argnums=args)(*prim)
+    raise AssertionError(transform)
 
-        def hv(*x):
-            return sum((gi * vi).sum() for gi, vi in zip(inner(*x), v, strict=True))
 
+def _dot(g, v):
+    return lambda *x: sum((gi * vi).sum() for gi, vi in zip(g(*x), v, strict=True))
+
+
+def _vtangents(prim):
+    return [_tangents(prim, seed=s) for s in range(V)]
+
+
+@functools.cache
+def _reference(transform, extras):
+    prim, mask = _scene(extras)
+    ref = _op("plain", mask)
+    w = _weight(ref(*prim).shape)
+    if transform == "grad":
+        return _ref_grad(_loss(ref, w), prim)[1]
+    if transform == "vjp":
+        return _ref_vjp(ref, prim, w)
+    if transform == "jvp":
+        return _ref_jvp(ref, prim, _tangents(prim))
+    if transform in ("jacrev", "jacfwd"):
+        jac = _ref_jacobian(ref, prim)
+        return jac[0], jac[-1]
+    if transform == "hessian":
+        return _ref_hessian_params(_loss(ref, w), prim)
+    if transform == "vmap":
+        return torch.stack([ref(*x) for x in zip(*_batched(prim), strict=True)])
+    if transform == "vmap_grad":
+        rows = [_ref_grad(_loss(ref, w), x)[1] for x in zip(*_batched(prim), strict=True)]
+        return [torch.stack(c) for c in zip(*rows, strict=True)]
+    if transform == "vmap_jvp":
+        return torch.stack([_ref_jvp(ref, prim, t) for t in _vtangents(prim)])
+    if transform == "grad_grad":
         x, g = _ref_grad(_loss(ref, w), prim, create_graph=True)
-        want = torch.autograd.grad(sum((gi * vi).sum() for gi, vi in zip(g, v, strict=True)), x)
-        return func.grad(hv, argnums=args)(*prim), want
+        return torch.autograd.grad(_dot(lambda *_: g, _tangents(prim, seed=3))(*x), x)
+    if transform == "grad_jvp":
+        # the jvp by double backward, itself built with create_graph, then reverse mode
+        x = _leaves(prim)
+        t = _tangents(prim)
+        jv = torch.autograd.functional.jvp(ref, tuple(x), t, create_graph=True)[1]
+        return torch.autograd.grad((jv * w).sum(), x)
     raise AssertionError(transform)
 
 
 TRANSFORMS = ("grad", "vjp", "jvp", "jacrev", "jacfwd", "hessian", "vmap", "vmap_grad",
-              "vmap_jvp", "grad_grad")
+              "vmap_jvp", "grad_grad", "grad_jvp")
 
 
 @pytest.mark.parametrize("extras", EXTRAS)
 @pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("transform", TRANSFORMS)
 def test_transform_equals_plain_autodiff(transform, kernel, extras):
-    got, want = _case(transform, kernel, extras)
-    _close(got, want, f"{transform} on kernel={kernel!r}, {extras}")
+    _close(_run(transform, kernel, extras), _reference(transform, extras),
+           f"{transform} on kernel={kernel!r}, {extras}")
+
+
+def _jvp_of_jvp(f, x):
+    one = torch.ones_like(x)
+    return func.jvp(lambda y: func.jvp(f, (y,), (one,))[1], (x,), (one,))[1]
+
+
+@pytest.mark.parametrize("nest", ["jvp_jvp", "jacfwd_jacfwd"])
+@pytest.mark.parametrize("kernel", ["compiled", "native"])
+def test_forward_over_forward_is_a_typed_error(kernel, nest):
+    """torch.func never differentiates an autograd.Function's jvp rule again (the tangent of
+    the tangent would be 0): the two kernels with one refuse, naming what serves it."""
+    (z, p), _ = _scene("none")
+    f = _op(kernel, None)
+    with pytest.raises(UnsupportedTransformError, match=f"kernel='{kernel}'.*'plain' serves"):
+        if nest == "jvp_jvp":
+            _jvp_of_jvp(lambda q: f(z, q), p)
+        else:
+            func.jacfwd(func.jacfwd(lambda q: f(z, q).sum()))(p)
+
+
+def test_forward_over_forward_on_plain():
+    (z, p), _ = _scene("none")
+    got = _jvp_of_jvp(lambda q: _op("plain", None)(z, q), p)
+    x = _leaves((p,))[0]
+    g = torch.autograd.grad(_op("plain", None)(z, x).sum(), x, create_graph=True)[0].sum()
+    want = torch.autograd.grad(g, x)[0].sum()  # 1' H 1, summed over the AO
+    _close(got.sum(), want, "jvp of jvp on kernel='plain'")

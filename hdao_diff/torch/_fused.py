@@ -236,6 +236,7 @@ class _Gathers(torch.autograd.Function):
 
     @staticmethod
     def jvp(ctx, _rec, tzc, tzp, _tfp, tznc, tznp, ta, tr, tia, tir):
+        _ops.forward_over_forward("compiled")
         rec = ctx.rec
         zc, zp, fp, znc, znp, a, r, ia, ir = ctx.saved_tensors
         wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)

@@ -317,9 +317,11 @@ class _Native(torch.autograd.Function):
 
     @staticmethod
     def jvp(ctx, tz, tn, _tm, tp, _rec, _t):
+        _ops.forward_over_forward("native")
         z, normals, mask, params = ctx.saved_tensors
-        return (jvp_op(z, normals, mask, params, *_recipe(ctx.rec),
-                       ctx.temperature is not None, tz, tn, tp), None)
+        st = _Static(ctx.rec, ctx.temperature, (tz is not None, tn is not None, tp is not None))
+        given = [t for t in (tz, tn, tp) if t is not None]
+        return _NativeJVP.apply(z, normals, mask, params, st, *given), None
 
 
 @dataclass(frozen=True)
@@ -368,6 +370,52 @@ class _NativeVJP(torch.autograd.Function):
         tangents = tuple(torch.zeros_like(x) if t is None else t
                          for t, x in zip(given, primals, strict=True))
         return torch.func.jvp(f, primals, tangents)[1]
+
+
+class _NativeJVP(torch.autograd.Function):
+    """The JVP kernel's tangent of the AO for the given tangents (`needs`: which of z, normals,
+    params have one) as a differentiable function of the primals and tangents (reverse mode
+    over forward mode): its derivatives are those of the plain loop's JVP, taken by
+    torch.func."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(z, normals, mask, params, st, *given):
+        t = iter(given)
+        tz, tn, tp = (next(t) if k else None for k in st.needs)
+        return jvp_op(z, normals, mask, params, *_recipe(st.rec), st.temperature is not None,
+                      tz, tn, tp)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        z, normals, mask, params, st, *given = inputs
+        ctx.save_for_backward(z, normals, mask, params, *given)
+        ctx.st = st
+
+    @staticmethod
+    def backward(ctx, g):
+        z, normals, mask, params, *given = ctx.saved_tensors
+        rec, t, needs = ctx.st.rec, ctx.st.temperature, ctx.st.needs
+        has_n = normals is not None
+        primals = (z, *((normals,) if has_n else ()), params)
+
+        def f(*x):
+            x, tans = x[: len(primals)], iter(x[len(primals):])
+            tg = [next(tans) if k else torch.zeros_like(p) for k, p in
+                  zip((needs[0], *((needs[1],) if has_n else ()), needs[2]), x, strict=True)]
+            return torch.func.jvp(lambda *y: _plain(rec, t, y[0], y[1] if has_n else None,
+                                                   mask, y[-1]), x, tuple(tg))[1]
+
+        grads = list(torch.func.vjp(f, *primals, *given)[1](g))
+        gz, gp = grads[0], grads[len(primals) - 1]
+        gn = grads[1] if has_n else None
+        return gz, gn, None, gp, None, *grads[len(primals):]
+
+    @staticmethod
+    def jvp(ctx, *_tangents):
+        _ops.forward_over_forward("native")
+        raise AssertionError("unreachable: forward over forward mode is refused above")
 
 
 def _plain_vjp(ctx):

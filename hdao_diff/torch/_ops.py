@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from torch._C import _functorch
 
 from .._checks import bad_values, check_float, compute_dtype_name, compute_value
-from .._errors import NonFiniteError, ShapeError
+from .._errors import NonFiniteError, ShapeError, UnsupportedTransformError
 from .._params import check_param_value, check_temperature
 
 xp = torch
@@ -79,6 +79,19 @@ def vmapped() -> bool:
     """Inside torch.func.vmap (also as jacrev, jacfwd, hessian): a value is a batch of values."""
     stack = _functorch.get_interpreter_stack() or ()
     return any(i.key() == _functorch.TransformType.Vmap for i in stack)
+
+
+def forward_over_forward(kernel: str) -> None:
+    """Raise UnsupportedTransformError in a jvp rule that a second forward-mode transform
+    would differentiate: torch.func differentiates no autograd.Function's jvp rule again, so
+    the second-order tangent would be zero."""
+    stack = _functorch.get_interpreter_stack() or ()
+    if sum(i.key() == _functorch.TransformType.Jvp for i in stack) >= 2:
+        raise UnsupportedTransformError(
+            f"forward mode over forward mode (torch.func.jvp of jvp, jacfwd of jacfwd) through "
+            f"kernel={kernel!r}: its hand-written tangent cannot be differentiated again in "
+            "forward mode; kernel='plain' serves it, and torch.func.hessian (forward over "
+            "reverse) is served by every kernel")
 
 
 def eager() -> bool:
