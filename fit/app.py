@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -17,13 +18,11 @@ import numpy as np
 
 from hdao_diff import DEFAULTS, Effects, ParameterError
 
+from ._options import DEFAULT_RESOLUTION, DEFAULT_SPP
 from .baseline import grid_search
 from .objective import Target, param_names, target_from_gbuffer
 from .report import evaluate, save_report_png, stderr_row, table
-from .solve import FitResult, fit_many, kernel_scale_candidates
-
-DEFAULT_RESOLUTION = (128, 128)
-DEFAULT_SPP = 256
+from .solve import FitResult, fit_many, kernel_scale_candidates, peak_bytes
 
 
 @dataclass
@@ -133,9 +132,15 @@ def run_fit(
     `ray` (`local`, `auto`, `HOST:PORT`, `ray://HOST:PORT`; `fit.cluster`) runs each render,
     and with `per_scene` each fit group, as a Ray task; the shared fit stays here. Other
     keywords go to `fit_problems`. Returns the params.json contents."""
+    from ._render_args import parse_resolution
     from .cluster import connect
+    from .scenes import get_scene
 
     t0 = time.perf_counter()
+    if ray is None or not per_scene:  # the fit runs here: will it fit, before any render
+        w, h = parse_resolution(resolution)
+        counts = [len(get_scene(n, views=views).views) for n in scenes]
+        check_memory([[(h, w)] * c for c in counts] if per_scene else [[(h, w)] * sum(counts)])
     with connect(ray) as engine:
         problems = scene_problems(scenes, resolution=resolution, spp=spp, radius=radius,
                                   seed=seed, views=views, cache=cache, weighting=weighting,
@@ -199,6 +204,10 @@ def fit_problems(
     t_start = time.perf_counter() if t_start is None else t_start
     if os.path.exists(out) and not os.path.isdir(out):
         raise ParameterError(f"out: {out} exists and is not a directory")
+    for p in problems:
+        check_fittable(p)
+    if engine is None or not per_scene:  # the fit runs in this process
+        check_memory([[t.shape for t in p.targets] for p in problems])
     width = problems[0].targets[0].shape[1]
     if kernel_scale is not None:
         candidates = [tuple(float(v) for v in kernel_scale)]
@@ -207,8 +216,11 @@ def fit_problems(
         known = [r for p in problems for r in p.radii_px if r is not None]
         candidates = kernel_scale_candidates(float(np.median(known)) if known else None,
                                              quality, width)
+    candidates = _within_bound(candidates)
+    from . import _signals
     from .cluster import fit_many_on
 
+    _signals.stage("solve")
     solve_many = fit_many if engine is None or not per_scene else fit_many_on(engine)
     results = solve_many([p.targets for p in problems], candidates, quality=quality,
                        solver=solver, loss=loss, progress=progress)
@@ -216,23 +228,96 @@ def fit_problems(
               for p, r in zip(problems, results, strict=True) if not r.ok]
     if failed:
         raise RuntimeError(f"fit failed for {', '.join(failed)}; nothing was written")
-    written, summary = [], []
+    _signals.stage("report")
+    written, summary, outputs, lines = [], [], [], []
     for p, r in zip(problems, results, strict=True):
         d = os.path.join(out, p.label) if per_scene else out
-        params, rows = _report(p, r, grid=grid, out=d, progress=progress, echo=echo,
-                               candidates=candidates, t_start=t_start)
-        written.append(params)
-        summary.append((p.label, params, rows))
+        rep = _report(p, r, grid=grid, out=d, progress=progress, candidates=candidates,
+                      t_start=t_start)
+        written.append(rep.params)
+        summary.append((p.label, rep.params, rep.rows))
+        outputs += rep.outputs
+        lines += rep.lines
     if per_scene:
-        text = _summary(summary)
         from .exr import write_text
 
-        write_text(os.path.join(out, "summary.md"), text)
-        echo(text)
+        text = _summary(summary)
+        outputs.append((os.path.join(out, "summary.md"), lambda path: write_text(path, text)))
+        lines.append(text)
+    from ._commit import commit
+
+    _signals.stage("write")
+    commit(outputs)  # every output at once, after everything above succeeded
+    for line in lines:
+        echo(line)
     return written
 
 
-def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, t_start):
+def check_fittable(p: Problem) -> None:
+    """A view whose depth is one value over its counted pixels: HDAO occludes nothing there at
+    any parameters, so nothing could be fitted (and every error ratio would be 0 / 0)."""
+    for name, t in zip(p.view_names, p.targets, strict=True):
+        z = np.asarray(t.z)[np.asarray(t.counted)]
+        if z.size and float(z.max()) == float(z.min()):
+            raise ParameterError(f"{name}: the depth is constant ({float(z[0]):g}) over every "
+                                 "counted pixel: HDAO occludes nothing at any parameters, so "
+                                 "there is nothing to fit")
+
+
+def available_memory() -> int:
+    """Bytes this process may still allocate: MemAvailable, else the physical memory."""
+    with contextlib.suppress(OSError, ValueError):
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(shapes: Sequence[Sequence[tuple[int, int]]]) -> None:
+    """Refuse, before anything is rendered or solved, a fit whose estimated peak memory
+    (`fit.solve.peak_bytes`, from the views' shapes) exceeds what this machine has free."""
+    need = peak_bytes(shapes)
+    free = available_memory()
+    if need > free:
+        h, w = shapes[0][0]
+        views = sum(len(v) for v in shapes)
+        raise ParameterError(
+            f"resolution: fitting {views} view(s) at {w}x{h} needs about {need / 2**30:.1f} GiB "
+            f"of memory, and {free / 2**30:.1f} GiB is available; fit at a lower --resolution "
+            "(the need grows with the pixel count) or fewer views"
+        )
+
+
+def _within_bound(candidates):
+    from ._options import MAX_KERNEL_SCALE, MAX_SIDE
+
+    kept = [c for c in candidates if max(c) <= MAX_KERNEL_SCALE]
+    if not kept:
+        raise ParameterError(
+            f"kernel_scale: every candidate ({', '.join(f'{c[0]:g}' for c in candidates)}) "
+            f"exceeds {MAX_KERNEL_SCALE:g}, where the pattern reaches past a {MAX_SIDE}-pixel "
+            "image: check --radius and --fov (the AO radius projected to pixels)"
+        )
+    return kept
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else math.nan
+
+
+@dataclass
+class _Report:
+    """One problem's report: params.json's contents, the table rows, the files to write (the
+    completion marker params.json last) and the lines to print once they are written."""
+
+    params: dict[str, Any]
+    rows: list[dict[str, Any]]
+    outputs: list[Any]
+    lines: list[str]
+
+
+def _report(p: Problem, r: FitResult, *, grid, out, progress, candidates, t_start) -> _Report:
     from hdao_diff import save_params
 
     from .exr import write_json, write_text
@@ -279,30 +364,35 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
                       evaluations_grid=g.evaluations,
                       seconds_grid=g.seconds)
     hlsl = hlsl_constants(params, p.scenes)
-    os.makedirs(out, exist_ok=True)
-    save_report_png(os.path.join(out, "report.png"), p.targets, img_d, img_f, p.view_names,
-                    title=f"HDAO fit: {', '.join(p.scenes)}  quality {q}  kernel scale "
-                    f"{ks[0]:g}")
-    write_text(os.path.join(out, "hdao_constants.hlsl"), hlsl)
-    write_json(os.path.join(out, "run.json"), {
+    run = {
         "scenes": list(p.scenes), "views": p.view_names, "quality": q, "solver": r.solver,
         "kernel_scale_candidates": [list(c) for c in candidates], "searched": r.searched,
         "stages": [vars(s) for s in r.stages], "mse_views_fitted": r.mse_views,
         "renders": list(p.renders),
         "seconds_total": time.perf_counter() - t_start,
-    })
-    save_params(os.path.join(out, "params.json"), params)  # last: its presence means done
-    echo(f"== {', '.join(p.scenes)} ({len(p.targets)} view(s), {w}x{h})")
-    echo(table(rows))
-    echo(f"kernel scale {ks[0]:g} x {ks[1]:g} at {w}x{h} (searched "
-         f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {r.solver_result}")
+    }
+    title = f"HDAO fit: {', '.join(p.scenes)}  quality {q}  kernel scale {ks[0]:g}"
+    outputs = [
+        (os.path.join(out, "report.png"),
+         lambda path: save_report_png(path, p.targets, img_d, img_f, p.view_names, title=title)),
+        (os.path.join(out, "hdao_constants.hlsl"), lambda path: write_text(path, hlsl)),
+        (os.path.join(out, "run.json"), lambda path: write_json(path, run)),
+        (os.path.join(out, "params.json"), lambda path: save_params(path, params)),  # last
+    ]
     key = "mse_srgb" if r.loss == "srgb" else "mse"  # the grid against the fit in its loss
-    vs_grid = f", {m_f[key] / m_g[key]:.4f}x the grid's {r.loss} error" if g is not None else ""
-    echo(f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
-         f"{m_f['mse'] / m_d['mse']:.2f}x{vs_grid} (loss {r.loss}); wrote {out}/params.json, "
-         "hdao_constants.hlsl, report.png")
-    echo(hlsl)
-    return params, rows
+    vs_grid = (f", {_ratio(m_f[key], m_g[key]):.4f}x the grid's {r.loss} error"
+               if g is not None else "")
+    lines = [
+        f"== {', '.join(p.scenes)} ({len(p.targets)} view(s), {w}x{h})",
+        table(rows),
+        f"kernel scale {ks[0]:g} x {ks[1]:g} at {w}x{h} (searched "
+        f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {r.solver_result}",
+        f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
+        f"{_ratio(m_f['mse'], m_d['mse']):.2f}x{vs_grid} (loss {r.loss}); wrote "
+        f"{out}/params.json, hdao_constants.hlsl, report.png",
+        hlsl,
+    ]
+    return _Report(params, rows, outputs, lines)
 
 
 def _summary(summary) -> str:
@@ -312,7 +402,7 @@ def _summary(summary) -> str:
     for label, params, _ in summary:
         has = "mse_grid" in params
         grid = f"{params['mse_grid']:.6f}" if has else "-"
-        ratio = f"{params['mse_fitted'] / params['mse_grid']:.4f}" if has else "-"
+        ratio = f"{_ratio(params['mse_fitted'], params['mse_grid']):.4f}" if has else "-"
         evals = f"{params['evaluations']} / {params['evaluations_grid'] if has else '-'}"
         secs = f"{params['seconds']:.1f} / " + (f"{params['seconds_grid']:.1f}" if has else "-")
         lines.append(f"| {label} | {params['loss']} | {params['mse_default']:.6f} | "

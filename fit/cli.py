@@ -15,25 +15,28 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterator, Sequence
+import traceback
+from collections.abc import Callable, Iterator, Sequence
 
-import numpy as np
+from . import _options, _signals
 
 __all__ = ["fit_main", "render_main"]
 
 
 USAGE_ERROR = 2
 FAILURE = 1
-INTERRUPTED = 130
+INTERRUPTED = _signals.INTERRUPTED
 
 
 class _OneLineParser(argparse.ArgumentParser):
     """argparse that reports a bad argument as one line on stderr (exit code 2), with
-    ``--version``."""
+    ``--version`` and ``--debug``."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+        self.add_argument("--debug", action="store_true",
+                          help="on a failure, print the full traceback after the one line")
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(USAGE_ERROR, f"{self.prog}: error: {message} (see --help)\n")
@@ -50,27 +53,45 @@ def _version() -> str:
         return __version__
 
 
-def _int_at_least(minimum: int):
+def _int_in(lo: int, hi: int):
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"expected an integer in {lo}..{hi}, got {value}")
         return value
 
     return parse
 
 
-def _positive_float(text: str) -> float:
+def _number(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
     return value
+
+
+def _float_in(lo: float, hi: float, what: str):
+    """A finite float in [lo, hi] (`what` says so in the message)."""
+
+    def parse(text: str) -> float:
+        value = _number(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return value
+
+    return parse
+
+
+_TINY, _HUGE = _options.FLOAT32_RANGE
+#: A positive length the fit computes with in float32.
+_length = _float_in(_TINY, _HUGE, f"a finite number > 0 (a normal float32: {_TINY:.3g} to "
+                    f"{_HUGE:.3g})")
 
 
 def _resolution(text: str) -> tuple[int, int]:
@@ -98,20 +119,73 @@ def _add_ray(p: argparse.ArgumentParser, what: str) -> None:
                    "running cluster); needs the cluster extra (default: in this process)")
 
 
-def _run(prog: str, work, *args) -> int:
-    """Run ``work(*args)``: a failure is one line on stderr and exit code 1, Ctrl-C 130."""
+def _one_line(exc: BaseException) -> str:
+    """An exception as one line: its message's first line (and its class when it is none of
+    the errors this package reports by message)."""
     from hdao_diff import HDAOError
 
-    try:
-        work(*args)
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    text = lines[0] if lines else type(exc).__name__
     # SceneError, EXRError and BufferError are ValueErrors (naming them here would load JAX)
-    except (HDAOError, ValueError, OSError, RuntimeError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return FAILURE
+    if not isinstance(exc, (HDAOError, ValueError, OSError, RuntimeError)):
+        text = f"{type(exc).__name__}: {text} (an internal error; --debug shows where)"
+    return text
+
+
+def _run(prog: str, parse: Callable[[Sequence[str] | None], argparse.Namespace],
+         work: Callable[[argparse.Namespace], None], argv: Sequence[str] | None,
+         own: bool) -> int:
+    """Parse ``argv`` and run ``work(args)``: any failure is one line on stderr and exit code
+    1 (``--debug`` adds the traceback), Ctrl-C 130 (run as the process's command, ``own``,
+    through `fit._signals.leave`). A usage error raises SystemExit(2) from the parser."""
+    debug = False
+    try:
+        _signals.stage("parse")
+        args = parse(argv)
+        debug = args.debug
+        _signals.stage("imports")
+        work(args)
     except KeyboardInterrupt:
+        if own:
+            _signals.leave()
         print(f"{prog}: interrupted", file=sys.stderr)
         return INTERRUPTED
+    except Exception as exc:
+        if own and _signals.interrupted():  # the interrupt, turned into another error
+            _signals.leave()
+        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+        if debug:
+            traceback.print_exc()
+        return FAILURE
     return 0
+
+
+def _main(prog: str, parse: Callable[[Sequence[str] | None], argparse.Namespace],
+          work: Callable[[argparse.Namespace], None], argv: Sequence[str] | None) -> int:
+    """A command. With ``argv`` None it is this process's command: Ctrl-C is handled from
+    here on (`fit._signals`), and the process ends here, by ``os._exit`` once stdout and
+    stderr are flushed, which skips the interpreter's teardown (where a native XLA or Ray
+    thread can abort, or an exit handler print a traceback). With explicit arguments (a
+    test, a notebook) it returns the exit code, and Python's own KeyboardInterrupt is kept."""
+    if argv is not None:
+        return _run(prog, parse, work, argv, own=False)
+    _signals.install(prog)
+    try:
+        code = _run(prog, parse, work, None, own=True)
+    except SystemExit as exc:  # argparse: a usage error (2), --help or --version (0)
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    with _signals.deferred():  # a Ctrl-C from here on only marks the command interrupted
+        with contextlib.suppress(BaseException):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        if _signals.interrupted():
+            _signals.leave()
+        os._exit(code)
+
+
+_spp = _int_in(*_options.SPP_RANGE)
+_seed = _int_in(*_options.SEED_RANGE)
+_views = _int_in(1, _options.MAX_VIEWS)
 
 
 def _render_parser() -> argparse.ArgumentParser:
@@ -141,26 +215,26 @@ def _render_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--spp",
-        type=_int_at_least(1),
+        type=_spp,
         default=256,
         metavar="N",
         help="AO rays per pixel; the AO noise std falls like 1/sqrt(N) (default: 256)",
     )
     p.add_argument(
         "--radius",
-        type=_positive_float,
+        type=_length,
         default=None,
         metavar="R",
         help="world-space AO radius: occluders further than R along a ray do not count "
         "(default: the scene's own, e.g. 0.5 m for crevices)",
     )
     p.add_argument(
-        "--seed", type=_int_at_least(0), default=0, metavar="S",
+        "--seed", type=_seed, default=0, metavar="S",
         help="random seed of the AO rays (default: 0)",
     )
     p.add_argument(
         "--views",
-        type=_int_at_least(1),
+        type=_views,
         default=1,
         metavar="K",
         help="render the scene's first K views; with K=1 the file is <scene>.exr, otherwise "
@@ -175,7 +249,7 @@ def _render_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _render(args: argparse.Namespace) -> int:
+def _render(args: argparse.Namespace) -> None:
     from . import groundtruth
     from .scenes import get_scene
 
@@ -184,7 +258,6 @@ def _render(args: argparse.Namespace) -> int:
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise ValueError(f"--out {args.out} exists and is not a directory")
     from .cluster import RenderRequest, connect, render_views, run_record
-    from .exr import write_json
 
     t0 = time.perf_counter()
     requests = [RenderRequest(scene, v, resolution, args.spp, args.radius, args.seed)
@@ -192,40 +265,45 @@ def _render(args: argparse.Namespace) -> int:
     with connect(args.ray) as engine:
         gbs = render_views(requests, args.out, engine=engine, force=args.force,
                            progress=False if args.no_progress else True)
-    write_json(os.path.join(args.out, "run.json"), {
-        "scene": scene.name, "ray": args.ray, "renders": [run_record(g.meta) for g in gbs],
-        "seconds_total": time.perf_counter() - t0,
-    })
+    _signals.stage("report")
+    import numpy as np
+
+    from ._commit import commit
+    from .exr import write_json
     from .report import save_preview  # loads JAX and matplotlib: only once the renders are in
 
+    outputs, lines = [], []
     for view, gb in enumerate(gbs):
         exr_path, _ = groundtruth.cache_paths(scene, view, args.out)
-        png_path = os.path.splitext(exr_path)[0] + ".png"
         m = gb.meta
-        save_preview(
-            gb,
-            png_path,
-            f"{scene.name} view {view}  {resolution[0]}x{resolution[1]}  {m['spp']} spp  "
-            f"radius {m['radius']:g}",
-        )
+        title = (f"{scene.name} view {view}  {resolution[0]}x{resolution[1]}  {m['spp']} spp  "
+                 f"radius {m['radius']:g}")
+        outputs.append((os.path.splitext(exr_path)[0] + ".png",
+                        lambda path, gb=gb, title=title: save_preview(gb, path, title)))
         valid = gb.valid > 0
         noise = float(np.sqrt(gb.ao_var[valid].mean())) if valid.any() else 0.0
         state = "cached" if m.get("cached") else f"{m['render_seconds']:.2f} s"
-        print(
+        lines.append(
             f"{exr_path}: {state}, mean AO {float(gb.ao[valid].mean()) if valid.any() else 1:.4f}"
             f", AO noise std {noise:.4f}, sky {1 - valid.mean():.1%}"
         )
-    return 0
+    run = {"scene": scene.name, "ray": args.ray, "renders": [run_record(g.meta) for g in gbs],
+           "seconds_total": time.perf_counter() - t0}
+    outputs.append((os.path.join(args.out, "run.json"), lambda path: write_json(path, run)))
+    _signals.stage("write")
+    commit(outputs)
+    print("\n".join(lines))
 
 
 def render_main(argv: Sequence[str] | None = None) -> int:
-    """``hdao-render``: parse ``argv`` (default ``sys.argv[1:]``), render; the exit code.
+    """``hdao-render``: parse ``argv``, render; the exit code (see the module docstring).
 
-    A usage error exits (``SystemExit``) with code 2; a failure returns 1 (see the module
-    docstring), each with one line on stderr.
+    With ``argv`` None (the installed command) this is the process's command: Ctrl-C is
+    handled from the first line and ends the process (exit code 130, one line on stderr).
+    A usage error exits (``SystemExit``) with code 2; a failure returns 1, each with one
+    line on stderr.
     """
-    args = _render_parser().parse_args(argv)
-    return _run("hdao-render", _render, args)
+    return _main("hdao-render", lambda a: _render_parser().parse_args(a), _render, argv)
 
 
 # ------------------------------------------------------------------------------ hdao-fit
@@ -234,8 +312,11 @@ def _kernel_scale(text: str) -> tuple[float, float]:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected SX or SX,SY numbers, got {text!r}") from None
-    if len(vals) not in (1, 2) or any(not v > 0 for v in vals):
-        raise argparse.ArgumentTypeError(f"expected SX or SX,SY with values > 0, got {text!r}")
+    top = _options.MAX_KERNEL_SCALE
+    if len(vals) not in (1, 2) or not all(math.isfinite(v) and 0 < v <= top for v in vals):
+        raise argparse.ArgumentTypeError(f"expected SX or SX,SY with values in (0, {top:g}] "
+                                         f"(beyond, the pattern reaches past a "
+                                         f"{_options.MAX_SIDE}-pixel image), got {text!r}")
     return (vals[0], vals[-1])
 
 
@@ -247,10 +328,8 @@ def _channels(text: str) -> tuple[str, str, str]:
 
 
 def fit_parser() -> argparse.ArgumentParser:
-    from .app import DEFAULT_RESOLUTION, DEFAULT_SPP
-    from .objective import LOSSES
+    from ._options import DEFAULT_RESOLUTION, DEFAULT_SPP, LOSSES, QUALITY_CHOICES, SOLVERS
     from .scenes import BUILTIN, DEFAULT_SCENE
-    from .solve import SOLVERS
 
     p = _OneLineParser(
         prog="hdao-fit",
@@ -273,14 +352,14 @@ def fit_parser() -> argparse.ArgumentParser:
     s.add_argument("--per-scene", action="store_true",
                    help="one parameter set per --scene, written to OUT/<scene>/ plus "
                    "OUT/summary.md; scenes of equal shapes are solved together with jax.vmap")
-    s.add_argument("--views", type=_int_at_least(1), default=None,
+    s.add_argument("--views", type=_views, default=None,
                    help="how many views of each scene to fit together (default: all)")
     s.add_argument("--resolution", type=_resolution,
                    default=f"{DEFAULT_RESOLUTION[0]}x{DEFAULT_RESOLUTION[1]}",
                    metavar="W[xH]", help="fitting resolution (default %(default)s)")
-    s.add_argument("--spp", type=_int_at_least(1), default=DEFAULT_SPP,
+    s.add_argument("--spp", type=_spp, default=DEFAULT_SPP,
                    help="ground-truth AO rays per pixel (default %(default)s)")
-    s.add_argument("--seed", type=_int_at_least(0), default=0,
+    s.add_argument("--seed", type=_seed, default=0,
                    help="ground-truth random seed (default 0)")
     s.add_argument("--cache", default="out/cache",
                    help="ground-truth cache directory (default %(default)s)")
@@ -299,22 +378,26 @@ def fit_parser() -> argparse.ArgumentParser:
     b.add_argument("--depth-kind", choices=("hardware", "reversed", "linear"), default="linear",
                    help="depth encoding: hardware (0 near, 1 far), reversed (1 near, 0 far) or "
                    "linear camera Z; the far-plane clear value is sky (default %(default)s)")
-    b.add_argument("--near", type=float, help="near plane (hardware / reversed depth)")
-    b.add_argument("--far", type=float, help="far plane (hardware / reversed depth)")
-    b.add_argument("--fov", type=float, default=None,
-                   help="horizontal field of view in degrees; with --radius, narrows the "
-                   "kernel-scale search to the AO radius projected to pixels")
+    b.add_argument("--near", type=_length, help="near plane (hardware / reversed depth)")
+    b.add_argument("--far", type=_length, help="far plane (hardware / reversed depth)")
+    fov_lo, fov_hi = _options.FOV_RANGE
+    b.add_argument("--fov", type=_float_in(fov_lo, fov_hi, f"degrees in [{fov_lo:g}, {fov_hi:g}]"),
+                   default=None,
+                   help=f"horizontal field of view in degrees ({fov_lo:g} to {fov_hi:g}); with "
+                   "--radius, narrows the kernel-scale search to the AO radius projected to "
+                   "pixels"),
     b.add_argument("--depth-channel", help="depth channel name (instead of Z/Y/R)")
     b.add_argument("--reference-channel", help="reference AO channel name (instead of AO/Y/R)")
     b.add_argument("--normals-channels", type=_channels, metavar="X,Y,Z",
                    help="normal channel names (instead of N.X,N.Y,N.Z / R,G,B)")
     b.add_argument("--mask-channel", help="mask channel name (instead of mask)")
     f = p.add_argument_group("fit")
-    f.add_argument("--radius", type=float, default=None,
+    f.add_argument("--radius", type=_length, default=None,
                    help="world-space AO radius: of the ground truth render (default: the "
                    "scene's), or of the reference for own buffers (with --fov)")
-    f.add_argument("--quality", type=int, default=4, choices=(1, 2, 3, 4),
-                   help="HDAO rings, 1..4 (default %(default)s)")
+    f.add_argument("--quality", type=int, default=QUALITY_CHOICES[-1], choices=QUALITY_CHOICES,
+                   help=f"HDAO rings, {QUALITY_CHOICES[0]}..{QUALITY_CHOICES[-1]} "
+                   "(default %(default)s)")
     f.add_argument("--kernel-scale", type=_kernel_scale, default=None, metavar="SX[,SY]",
                    help="fix the kernel scale at this resolution instead of searching a few "
                    "scales around the AO radius projected to pixels")
@@ -393,10 +476,13 @@ def _fit(args: argparse.Namespace) -> None:
         )
 
 
-def fit_main(argv: Sequence[str] | None = None) -> int:
-    """`hdao-fit`: parse ``argv``, fit; the exit code (see the module docstring). A usage error
-    exits with code 2; a failure returns 1, with one line on stderr and no output file
-    half-written (every output is written atomically, after the fit)."""
+def _fit_command(args: argparse.Namespace) -> None:
+    with _persistent_jax_cache(os.path.join(args.cache, "jax")):
+        _signals.test_hooks()
+        _fit(args)
+
+
+def _fit_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = fit_parser()
     args = parser.parse_args(argv)
     if (args.depth or args.reference) and (args.scene or args.per_scene):
@@ -405,5 +491,16 @@ def fit_main(argv: Sequence[str] | None = None) -> int:
         parser.error("--per-scene needs one or more --scene")
     if args.ray and (args.depth or args.reference):
         parser.error("--ray runs renders and per-scene fits: own buffers have neither")
-    with _persistent_jax_cache(os.path.join(args.cache, "jax")):
-        return _run("hdao-fit", _fit, args)
+    if args.near is not None and args.far is not None and not args.near < args.far:
+        parser.error(f"--near {args.near:g} must be below --far {args.far:g}")
+    return args
+
+
+def fit_main(argv: Sequence[str] | None = None) -> int:
+    """`hdao-fit`: parse ``argv``, fit; the exit code (see the module docstring). With
+    ``argv`` None (the installed command) this is the process's command: Ctrl-C is handled
+    from the first line and ends the process (exit code 130, one line on stderr). A usage
+    error exits with code 2; a failure returns 1, with one line on stderr and no output
+    written (every output is written after the fit and its report have been computed, all
+    or none)."""
+    return _main("hdao-fit", _fit_args, _fit_command, argv)

@@ -26,6 +26,8 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from . import _signals
+
 __all__ = [
     "ClusterError",
     "Engine",
@@ -129,6 +131,9 @@ class Engine:
         refs = [remote.remote(*args) for args in calls]
         index = {ref: i for i, ref in enumerate(refs)}
         pending = list(refs)
+        # an interrupted command ends its process without unwinding to the finally below
+        forget = _signals.on_interrupt(lambda: self._cancel(pending))
+        _signals.stage("ray-submit")
         bar = tqdm(total=len(refs), desc=desc, unit="task", disable=progress is False)
         try:
             while pending:
@@ -143,12 +148,16 @@ class Engine:
                     bar.update(1)
                     yield index[ref], result
         finally:
-            for ref in pending:
-                # not force=True: killing a worker whose reply is already on its way trips
-                # a consistency check in Ray's driver; a running task gets KeyboardInterrupt
-                with contextlib.suppress(Exception):
-                    ray.cancel(ref)
+            forget()
+            self._cancel(pending)
             bar.close()
+
+    def _cancel(self, refs: Sequence[Any]) -> None:
+        for ref in list(refs):
+            # not force=True: killing a worker whose reply is already on its way trips a
+            # consistency check in Ray's driver; a running task gets KeyboardInterrupt
+            with contextlib.suppress(Exception):
+                self.ray.cancel(ref)
 
 
 @contextlib.contextmanager
@@ -188,6 +197,7 @@ def connect(address: str | None) -> Iterator[Engine | None]:
         except Exception as exc:  # ConnectionError, RuntimeError, grpc errors
             first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise ClusterError(f"cannot join the Ray cluster at {address}: {first}") from None
+        _signals.reinstall()  # in case ray.init replaced a command's Ctrl-C handler
     try:
         yield Engine(address, ray.get_runtime_context().get_node_id())
     finally:
@@ -256,10 +266,6 @@ def render_views(
 
     dirs = ([cache_dir] * len(requests) if isinstance(cache_dir, (str, os.PathLike))
             else list(cache_dir))
-    if engine is None:
-        return [groundtruth.render_cached(r.scene, r.view, r.resolution, r.spp, r.radius,
-                                          r.seed, d, force=force, progress=progress)
-                for r, d in zip(requests, dirs, strict=True)]
     out: list[Any] = [None] * len(requests)
     todo = []
     for i, (r, d) in enumerate(zip(requests, dirs, strict=True)):
@@ -272,15 +278,29 @@ def render_views(
             todo.append(i)
     if not todo:
         return out
+    if engine is None:
+        _signals.stage("render")
+        for i in todo:
+            r, d = requests[i], dirs[i]
+            gb = groundtruth.render(r.scene, r.view, r.resolution, r.spp, r.radius, r.seed,
+                                    progress=progress)
+            gb.meta["node"] = groundtruth.LOCAL_NODE
+            with _signals.deferred():  # a finished render is stored whole, then Ctrl-C acts
+                groundtruth.write_cached(gb, r.scene, r.view, d)
+            gb.meta["cached"] = False
+            out[i] = gb
+        return out
     variant = _mitsuba.variant()
     tasks = engine.run(_render_task, [(requests[i], variant) for i in todo],
                        desc="ground truth (Ray)", progress=progress)
     with contextlib.closing(tasks):
         for k, (exr, meta) in tasks:
             r, d = requests[todo[k]], dirs[todo[k]]
-            side = groundtruth.store(exr, meta, r.scene, r.view, d)
+            with _signals.deferred():
+                side = groundtruth.store(exr, meta, r.scene, r.view, d)
             exr_path, _ = groundtruth.cache_paths(r.scene, r.view, d)
             out[todo[k]] = GBuffer.from_channels(read_exr(exr_path), {**side, "cached": False})
+            _signals.stage("ray-result")
     return out
 
 

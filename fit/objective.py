@@ -19,6 +19,8 @@ import numpy as np
 import hdao_diff.jax as hdj
 from hdao_diff import ACCEPT_FLOOR, NORMAL_PARAMS, Effects, ParameterError, from_unconstrained
 
+from ._options import LOSSES
+
 #: Parameter order of the fit's unconstrained vector.
 BASE_PARAMS = ("reject_radius", "accept_radius", "intensity")
 
@@ -26,8 +28,6 @@ BASE_PARAMS = ("reject_radius", "accept_radius", "intensity")
 #: where every ray agreed (var 0) would get infinite weight.
 VAR_FLOOR = 1e-4
 
-#: What the error compares: AO itself, or AO after the sRGB transfer (what a viewer sees).
-LOSSES = ("linear", "srgb")
 
 #: The soft accept test's temperature is kept at or above this many depth-noise standard
 #: deviations: a sharper test than the data's own noise would fit the noise.

@@ -17,11 +17,12 @@ import numpy as np
 import optimistix as optx
 from tqdm import tqdm  # plain: tqdm.auto warns in kernels without ipywidgets
 
-from hdao_diff import DEFAULTS, QUALITIES, ParameterError, to_unconstrained
+from hdao_diff import DEFAULTS, PARAM_NAMES, QUALITIES, ParameterError, to_unconstrained
 from hdao_diff.pattern import RINGS
 
 from . import polish as _polish
-from .baseline import coarse_scan, hard_scorer
+from ._options import SOLVERS
+from .baseline import CHUNK, PROFILE_POINTS, coarse_scan, hard_scorer
 from .objective import (
     Target,
     check_loss,
@@ -35,7 +36,6 @@ from .objective import (
 )
 from .sensitivity import standard_errors
 
-SOLVERS = ("lm", "gn", "dogleg", "bfgs")
 #: Temperatures of the continuation, relative to each radius (see hdao_diff soft mode).
 TEMPERATURES = (0.3, 0.05)
 #: Extent in texels of the outermost ring at kernel scale 1, per quality: its farthest gather
@@ -54,6 +54,18 @@ NOISE_ANCHORS = (0.1, 10.0)
 #: The optimistix results a stage reports by name (any other as "failed").
 _RESULT_NAMES = ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence",
                  "singular", "breakdown", "stagnation", "max_steps_reached")
+
+
+def peak_bytes(shapes: Sequence[Sequence[tuple[int, int]]]) -> int:
+    """About the peak memory of a fit of problems whose views have `shapes` ((H, W) per view,
+    per problem): the larger of the profiled hard scorer on the largest problem (`CHUNK` rows
+    at once, each holding `PROFILE_POINTS` candidate AO images beside its op output and error,
+    float32) and the solve (every start of every problem holds its residuals and their
+    Jacobian, one column per parameter, and as much again in the solver's work)."""
+    pixels = [sum(h * w for h, w in views) for views in shapes]
+    scorer = 4 * max(pixels) * CHUNK * (PROFILE_POINTS + 2)
+    solve = 4 * sum(pixels) * STARTS * (len(PARAM_NAMES) + 1) * 2
+    return max(scorer, solve)
 
 
 def make_solver(name: str, rtol: float = 1e-3, atol: float = 1e-6):

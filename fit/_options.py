@@ -1,0 +1,51 @@
+"""The fit's choices and the bounds of the commands' numeric arguments, import-light: the
+commands' argument parsers read them without loading JAX (so that parsing, and a Ctrl-C
+during it, stays quick).
+
+Every float the fit computes with ends in float32, so a float argument must be a normal
+float32 (`FLOAT32_RANGE`) besides its own range.
+"""
+
+from __future__ import annotations
+
+from hdao_diff import QUALITIES
+from hdao_diff.pattern import RINGS
+
+#: Fitting resolution and ground-truth rays per pixel of a plain ``hdao-fit``.
+DEFAULT_RESOLUTION = (128, 128)
+DEFAULT_SPP = 256
+
+#: What the error compares: AO itself, or AO after the sRGB transfer (what a viewer sees).
+LOSSES = ("linear", "srgb")
+
+#: The solvers ``hdao-fit --solver`` takes.
+SOLVERS = ("lm", "gn", "dogleg", "bfgs")
+
+#: The HDAO qualities (rings), from the pattern's tables.
+QUALITY_CHOICES = tuple(QUALITIES)
+
+#: Smallest normal and largest finite float32.
+FLOAT32_RANGE = (1.1754943508222875e-38, 3.4028234663852886e38)
+
+#: Largest image side a render or fit takes (per axis).
+MAX_SIDE = 16384
+
+#: The farthest texel the pattern reads at kernel scale 1: its outermost gather offset plus
+#: the quad's second texel.
+PATTERN_REACH = max(max(abs(x), abs(y)) for ring in RINGS for x, y in ring) + 1
+
+#: Largest kernel scale: the pattern then reaches across the largest image; beyond it every
+#: outer sample is the clamped edge.
+MAX_KERNEL_SCALE = MAX_SIDE / PATTERN_REACH
+
+#: Horizontal field of view of a pinhole camera, in degrees (``--fov``).
+FOV_RANGE = (1.0, 179.0)
+
+#: Rays per pixel of a render (``--spp``): 1/sqrt(N) noise is under 0.4 % at the top.
+SPP_RANGE = (1, 1 << 16)
+
+#: Random seeds (``--seed``): non-negative 64-bit integers.
+SEED_RANGE = (0, (1 << 63) - 1)
+
+#: Most views of one scene a command renders or fits (``--views``).
+MAX_VIEWS = 1024
