@@ -3,8 +3,15 @@ validating and writing it, and the conversion to and from a module's parameters 
 
 Required: the three radii/intensity parameters, `quality`, `kernel_scale` [sx, sy] and the
 `resolution` [W, H] that kernel scale applies at. Optional (present when fitted with normals):
-`normal_scale`, `accept_angle`. Report keys are written by `hdao-fit` for people and ignored by
-loaders. Any other key is an error: a typo must not silently fall back to a default.
+`normal_scale`, `accept_angle`. Any other top-level key is an error (a typo must not silently
+fall back to a default), except the report:
+
+- `report`: one JSON object that the fit writes for people and tools (errors, losses, timings,
+  the scenes). Its contents belong to the writer (`fit/`): this module carries it through
+  unread, so a new report entry needs no change here and no loader rejects it.
+- `REPORT_KEYS`: the report entries of files written before the nested `report`, at the top
+  level. Still read (ignored by `load_params`, gathered by `load_report`); a new entry goes
+  into `report`, never into this list.
 """
 
 from __future__ import annotations
@@ -33,6 +40,9 @@ REQUIRED_KEYS: tuple[str, ...] = (
     "resolution",
 )
 OPTIONAL_KEYS: tuple[str, ...] = ("normal_scale", "accept_angle")
+#: The object a file's report is in: carried through, never read here.
+REPORT: str = "report"
+#: Top-level report entries of files written before the nested `report` (read, never written).
 REPORT_KEYS: tuple[str, ...] = (
     "mse_default",
     "mse_fitted",
@@ -103,18 +113,23 @@ def load_params(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]
 
     Returns the required keys and whichever optional keys are present, normalised: floats for the
     parameters, an int `quality`, `kernel_scale` as [sx, sy] floats and `resolution` as [W, H]
-    ints. Report keys are dropped. Raises `ParameterError` naming the offending key.
+    ints. The report is dropped (`load_report` reads it). Raises `ParameterError` naming the
+    offending key.
     """
     data = _read(source)
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise ParameterError(f"params: missing required key(s): {', '.join(missing)}")
-    known = set(REQUIRED_KEYS) | set(OPTIONAL_KEYS) | set(REPORT_KEYS)
+    known = set(REQUIRED_KEYS) | set(OPTIONAL_KEYS) | set(REPORT_KEYS) | {REPORT}
     unknown = sorted(str(k) for k in data if k not in known)
     if unknown:
         raise ParameterError(
             f"params: unknown key(s): {', '.join(unknown)} (allowed: required "
-            f"{', '.join(REQUIRED_KEYS)}; optional {', '.join(OPTIONAL_KEYS)}; report keys)"
+            f"{', '.join(REQUIRED_KEYS)}; optional {', '.join(OPTIONAL_KEYS)}; {REPORT!r})"
+        )
+    if REPORT in data and not isinstance(data[REPORT], Mapping):
+        raise ParameterError(
+            f"{REPORT}: expected a JSON object, got {type(data[REPORT]).__name__}"
         )
     out: dict[str, Any] = {}
     for k in _PARAM_KEYS:
@@ -144,14 +159,34 @@ def _report_value(v: Any) -> Any:
     return v
 
 
-def save_params(path: str | os.PathLike, params: Mapping[str, Any]) -> None:
+def load_report(source: str | os.PathLike | Mapping[str, Any]) -> dict[str, Any]:
+    """The report of a `params.json` (a path or a parsed mapping), as written: its `report`
+    object, over the top-level `REPORT_KEYS` of a file written before the nested report. {} when
+    there is none. The parameters are validated as `load_params` does."""
+    data = _read(source)
+    load_params(data)
+    old = {k: data[k] for k in REPORT_KEYS if k in data}
+    return {**old, **data.get(REPORT, {})}
+
+
+def save_params(path: str | os.PathLike, params: Mapping[str, Any],
+                report: Mapping[str, Any] | None = None) -> None:
     """Validate and write `params` as JSON, atomically (a temp file in the same folder, then
     os.replace), so a reader never sees a half-written file. The parameter keys are written as
-    `load_params` normalises them; report keys as given, as strict JSON (see `_report_value`)."""
-    out = load_params(params)  # the same rules as every reader: never write an unreadable file
-    for k in REPORT_KEYS:
-        if k in params:
-            out[k] = _report_value(params[k])
+    `load_params` normalises them.
+
+    The report, as strict JSON (see `_report_value`): with `report`, that object (and any of
+    params' own `report` or top-level `REPORT_KEYS` under it) is written nested as `report`;
+    without it, params' top-level `REPORT_KEYS` stay at the top level, as files were written
+    before the nested report, and params' own `report` is written as given."""
+    out: dict[str, Any] = load_params(params)  # never write a file a reader would refuse
+    old = {k: params[k] for k in REPORT_KEYS if k in params}
+    nested = {**(params.get(REPORT) or {}), **(report or {})}
+    if report is not None:
+        nested, old = {**old, **nested}, {}
+    out.update({k: _report_value(v) for k, v in old.items()})
+    if nested or report is not None:
+        out[REPORT] = _report_value(nested)
     try:
         text = json.dumps(out, indent=2, allow_nan=False) + "\n"
     except (TypeError, ValueError) as e:

@@ -18,6 +18,7 @@ from hdao_diff import (
     rescale_kernel_scale,
     save_params,
 )
+from hdao_diff._params_file import REPORT_KEYS, load_report
 from tests.helpers.modules import SOFT, batch, params_dict
 
 torch = pytest.importorskip("torch")
@@ -93,3 +94,46 @@ def test_rescale_function():
     for w, h in ((640, 480), (300, 1000)):  # [1, 1] at 1024x768 is the shader's default
         assert rescale_kernel_scale((1, 1), (1024, 768), (w, h)) == pytest.approx(
             default_kernel_scale(w, h), rel=1e-15)
+
+
+def test_nested_report_is_carried_through_unread(tmp_path):
+    """The report is one object the loader does not read: entries it has never heard of (a new
+    loss, nested values) load, come back as written (strict JSON: NaN as null) and change
+    nothing about the parameters."""
+    params = params_dict()
+    report = {"mse_fitted": np.float32(0.01), "mse_grid": float("nan"),
+              "mse_perceptual_fitted": 0.5, "extra": {"nested": [1, np.int64(2)]}}
+    path = tmp_path / "params.json"
+    save_params(path, params, report=report)
+    raw = json.loads(path.read_text())
+    assert set(raw) == set(REQUIRED_KEYS) | set(OPTIONAL_KEYS) | {"report"}
+    assert raw["report"]["mse_grid"] is None and raw["report"]["extra"] == {"nested": [1, 2]}
+    assert load_params(path) == load_params(params)
+    assert load_report(path) == {"mse_fitted": pytest.approx(0.01), "mse_grid": None,
+                                 "mse_perceptual_fitted": 0.5, "extra": {"nested": [1, 2]}}
+    assert hdt.HDAO.from_params(path).to_params() == hdt.HDAO.from_params(params).to_params()
+    # a params dict holding the report (what load + edit + save gives) keeps it
+    save_params(path, {**load_params(path), "report": load_report(path)})
+    assert load_report(path) == json.loads(json.dumps(raw["report"]))
+    for bad in ([1, 2], "text", 3.0):
+        with pytest.raises(ParameterError, match="report: expected a JSON object"):
+            load_params({**params, "report": bad})
+
+
+def test_files_with_top_level_report_keys_still_load(tmp_path):
+    """Files written before the nested report hold its entries at the top level: they load,
+    and `load_report` gathers them; written with `report=`, they move under it."""
+    params = params_dict()
+    old = {"mse_default": 0.02, "mse_fitted": 0.01, "loss": "srgb", "mse_srgb_fitted": 0.03,
+           "scenes": ["sphere"], "solver_result": "successful"}
+    assert set(old) <= set(REPORT_KEYS)
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps({**params, **old}))
+    assert load_params(path) == load_params(params)
+    assert load_report(path) == old
+    assert load_report(params) == {}
+    save_params(path, {**params, **old}, report={"mse_fitted": 0.005})
+    raw = json.loads(path.read_text())
+    assert not set(raw) & set(REPORT_KEYS)
+    assert raw["report"] == {**old, "mse_fitted": 0.005}
+
