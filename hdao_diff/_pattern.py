@@ -93,7 +93,8 @@ def check_kernel_scale(kernel_scale: object, width: int, height: int) -> tuple[f
         raise ParameterError(
             f"kernel_scale: expected None or a (sx, sy) pair of floats, got {kernel_scale!r}"
         ) from None
-    if not (math.isfinite(sx) and math.isfinite(sy)) or sx < 0 or sy < 0:
+    # v - v == 0: finite, and traceable (torch.compile(dynamic=True) passes symbolic floats)
+    if not (sx - sx == 0 and sy - sy == 0) or sx < 0 or sy < 0:
         raise ParameterError(f"kernel_scale: expected finite values >= 0, got ({sx}, {sy})")
     return (sx, sy)
 
