@@ -201,7 +201,9 @@ def connect(address: str | None) -> Iterator[Engine | None]:
     try:
         yield Engine(address, ray.get_runtime_context().get_node_id())
     finally:
-        if opened:
+        # an interrupted command ends without Ray's teardown (`fit._signals.leave`): shutting
+        # down while cancelled tasks report back can abort in Ray's C++ driver
+        if opened and not _signals.interrupted():
             ray.shutdown()
 
 
@@ -282,13 +284,8 @@ def render_views(
         _signals.stage("render")
         for i in todo:
             r, d = requests[i], dirs[i]
-            gb = groundtruth.render(r.scene, r.view, r.resolution, r.spp, r.radius, r.seed,
-                                    progress=progress)
-            gb.meta["node"] = groundtruth.LOCAL_NODE
-            with _signals.deferred():  # a finished render is stored whole, then Ctrl-C acts
-                groundtruth.write_cached(gb, r.scene, r.view, d)
-            gb.meta["cached"] = False
-            out[i] = gb
+            out[i] = groundtruth.render_cached(r.scene, r.view, r.resolution, r.spp, r.radius,
+                                               r.seed, d, force=True, progress=progress)
         return out
     variant = _mitsuba.variant()
     tasks = engine.run(_render_task, [(requests[i], variant) for i in todo],
@@ -296,8 +293,7 @@ def render_views(
     with contextlib.closing(tasks):
         for k, (exr, meta) in tasks:
             r, d = requests[todo[k]], dirs[todo[k]]
-            with _signals.deferred():
-                side = groundtruth.store(exr, meta, r.scene, r.view, d)
+            side = groundtruth.store(exr, meta, r.scene, r.view, d)
             exr_path, _ = groundtruth.cache_paths(r.scene, r.view, d)
             out[todo[k]] = GBuffer.from_channels(read_exr(exr_path), {**side, "cached": False})
             _signals.stage("ray-result")
