@@ -319,6 +319,7 @@ class _Report:
 
 def _report(p: Problem, r: FitResult, *, grid, out, progress, candidates, t_start) -> _Report:
     from hdao_diff import save_params
+    from hdao_diff.shaders import shader_texts
 
     from .exr import write_json, write_text
     from .hlsl import hlsl_constants
@@ -376,6 +377,8 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, candidates, t_star
         (os.path.join(out, "report.png"),
          lambda path: save_report_png(path, p.targets, img_d, img_f, p.view_names, title=title)),
         (os.path.join(out, "hdao_constants.hlsl"), lambda path: write_text(path, hlsl)),
+        *((os.path.join(out, name), lambda path, text=text: write_text(path, text)) for name, text
+          in shader_texts(params, mask=any(t.effects.mask for t in p.targets)).items()),
         (os.path.join(out, "run.json"), lambda path: write_json(path, run)),
         (os.path.join(out, "params.json"), lambda path: save_params(path, params)),  # last
     ]

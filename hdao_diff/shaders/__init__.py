@@ -8,7 +8,7 @@ was fitted); `validate` compiles and validates one (glslangValidator, spirv-val,
 """
 
 from ._emit import FORMS, LANGUAGES, STAGES, UNIFORM_FIELDS, Variant, emit, emit_variant
-from ._files import SHADER_FILES, write_shaders
+from ._files import SHADER_FILES, shader_texts, write_shaders
 from ._runner import NoAdapterError, Runner, adapter_name, run_shader, validate
 from ._toolchain import ShaderError
 
@@ -26,6 +26,7 @@ __all__ = [
     "emit",
     "emit_variant",
     "run_shader",
+    "shader_texts",
     "validate",
     "write_shaders",
 ]

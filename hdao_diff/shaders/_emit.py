@@ -11,7 +11,7 @@ from typing import Any
 
 from .._errors import ParameterError
 from .._params import DEPTH_KINDS, check_choice
-from .._params_file import load_params
+from .._params_file import _read, load_params, load_report
 from .._pattern import NORMAL_PAIRS, RINGS, TOTAL_WEIGHTS, WEIGHTS
 from . import _pass, _resources
 from ._constants import float_literal, parameter_values
@@ -276,29 +276,25 @@ def emit(
     mask: read a mask texture. composite: write colour * AO. stage: GLSL's stage (fragment or
         compute, default compute); HLSL and WGSL hold every stage.
     """
-    p = raw = None
+    p = report = None
     if params is not None:
-        raw = _raw(params)
-        p = {**load_params(raw), **{k: raw[k] for k in ("undetermined", "scenes", "mse_fitted",
-                                                         "mse_default") if raw.get(k)}}
+        raw = _read(params)
+        report = load_report(raw)
+        p = {**load_params(raw), **{k: report[k] for k in ("undetermined", "scenes",
+                                                            "mse_fitted", "mse_default")
+                                    if report.get(k)}}
     if depth_kind is None:
-        depth_kind = recorded_depth_kind(raw)
+        depth_kind = recorded_depth_kind(report)
     if normals is None:
         normals = p is not None and "normal_scale" in p
     v = Variant(lang, form, depth_kind, bool(normals), bool(mask), bool(composite), stage)
     return emit_variant(v, p)
 
 
-def _raw(params: str | os.PathLike | Mapping[str, Any]) -> Mapping[str, Any]:
-    from .._params_file import _read
-
-    return _read(params)
-
-
-def recorded_depth_kind(raw: Mapping[str, Any] | None) -> str:
-    """The depth encoding params.json's ground-truth records name (an engine's own buffers),
-    else linear (rendered scenes hand the op camera Z)."""
-    kinds = {g.get("depth_kind") for g in (raw or {}).get("groundtruth") or []
+def recorded_depth_kind(report: Mapping[str, Any] | None) -> str:
+    """The depth encoding params.json's report's ground-truth records name (an engine's own
+    buffers), else linear (rendered scenes hand the op camera Z)."""
+    kinds = {g.get("depth_kind") for g in (report or {}).get("groundtruth") or []
              if isinstance(g, Mapping)} - {None}
     if len(kinds) > 1:
         raise ParameterError(f"params: ground truth of several depth kinds ({sorted(kinds)}); "

@@ -25,6 +25,19 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
         os.fsync(f.fileno())
 
 
+def shader_texts(
+    params: str | os.PathLike | Mapping[str, Any],
+    *,
+    mask: bool = False,
+    depth_kind: str | None = None,
+) -> dict[str, str]:
+    """File name -> text of the three shaders (baked constants) for `params` (a params.json
+    path or mapping, e.g. before it is written); `depth_kind` None: the one its ground truth
+    records, else linear; normals as fitted."""
+    return {name: emit(params, lang, stage=stage, mask=mask, depth_kind=depth_kind)
+            for name, (lang, stage) in SHADER_FILES.items()}
+
+
 def write_shaders(
     params: str | os.PathLike | Mapping[str, Any],
     out_dir: str | os.PathLike,
@@ -32,11 +45,9 @@ def write_shaders(
     mask: bool = False,
     depth_kind: str | None = None,
 ) -> list[str]:
-    """Write hdao.hlsl, hdao.glsl and hdao.wgsl (baked constants) for `params` (a params.json
-    path or mapping) into `out_dir`; returns their paths. Every text is emitted before any file
-    is written, so a bad params leaves no file behind."""
-    texts = {name: emit(params, lang, stage=stage, mask=mask, depth_kind=depth_kind)
-             for name, (lang, stage) in SHADER_FILES.items()}
+    """Write hdao.hlsl, hdao.glsl and hdao.wgsl (`shader_texts`) into `out_dir`; returns their
+    paths. Every text is emitted before any file is written, so a bad params leaves no file."""
+    texts = shader_texts(params, mask=mask, depth_kind=depth_kind)
     paths = []
     for name, text in texts.items():
         path = os.path.join(os.fspath(out_dir), name)
