@@ -1,6 +1,7 @@
 # Set-up is idempotent: the venv is re-installed only when pyproject.toml or the native kernel's
 # sources change (a C++ toolchain comes from apt when missing), and libLLVM 19
-# (needed by Mitsuba's fast llvm_ad_rgb variant) is installed only when it is missing.
+# (needed by Mitsuba's fast llvm_ad_rgb variant) is installed only when it is missing, as are
+# the shader tests' tools (Mesa's CPU Vulkan device, glslangValidator, spirv-val).
 PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
@@ -8,9 +9,9 @@ STAMP   := $(VENV)/.installed
 LLVM_SO := /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1
 export DRJIT_LIBLLVM_PATH ?= $(LLVM_SO)
 
-.PHONY: setup llvm demo test lint study bench clean
+.PHONY: setup llvm shader-tools demo test lint study bench clean
 
-setup: $(STAMP) llvm
+setup: $(STAMP) llvm shader-tools
 
 # The native kernel is compiled by the install (scikit-build-core, CMakeLists.txt): rebuild when
 # a C++ source or the CMake file changes. CMake itself comes from PyPI when missing.
@@ -42,6 +43,19 @@ llvm:
 	    echo "installing libllvm19 for Mitsuba's llvm_ad_rgb variant"; \
 	    apt-get update -q && apt-get install -y -q libllvm19; \
 	  else echo "warning: $(LLVM_SO) missing and no apt-get; Mitsuba falls back to scalar_rgb"; fi; \
+	fi
+
+# The emitted shaders run on lavapipe (mesa-vulkan-drivers) and compile with glslang-tools and
+# spirv-tools; without them (and no apt-get) the shader tests are skipped or fail, as said.
+LVP_ICD := $(wildcard /usr/share/vulkan/icd.d/lvp_icd.*.json)
+shader-tools:
+	@if [ -z "$(LVP_ICD)" ] || ! command -v glslangValidator >/dev/null 2>&1 || \
+	    ! command -v spirv-val >/dev/null 2>&1; then \
+	  if command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing lavapipe, glslang and SPIRV-Tools for the shader tests"; \
+	    apt-get update -q && apt-get install -y -q mesa-vulkan-drivers glslang-tools spirv-tools; \
+	  else echo "warning: no apt-get; install Mesa's Vulkan drivers (lavapipe), glslang and" \
+	    "SPIRV-Tools for the shader tests"; fi; \
 	fi
 
 demo: setup
