@@ -133,9 +133,12 @@ class Tracer:
             out = []
             for scene in scenes:
                 si = scene.ray_intersect(ray)
+                valid = si.is_valid()
+                # one kernel for every field read below (each read would otherwise re-trace)
+                self.dr.eval(valid, si.p, si.n, si.sh_frame.n, si.shape)
                 out.append(
                     {
-                        "valid": np.array(si.is_valid()).astype(bool).ravel(),
+                        "valid": np.array(valid).astype(bool).ravel(),
                         "p": np.array(si.p, dtype=np.float32).reshape(3, -1),
                         "ng": np.array(si.n, dtype=np.float32).reshape(3, -1),
                         "ns": np.array(si.sh_frame.n, dtype=np.float32).reshape(3, -1),
