@@ -5,40 +5,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hdao_diff import DEFAULTS
+# One definition of the literals and the shipped values, shared with the emitted shaders.
+from hdao_diff.shaders import HLSL_NAMES, float_literal, parameter_values, shipped_value
 
-
-def float_literal(value: float) -> str:
-    """A C-family float literal that always has a decimal point: 2.0f, 1.5e-07f, never 2f
-    (which a shader compiler reads as an integer with a bad suffix)."""
-    text = f"{float(value):.9g}"
-    mantissa, e, exponent = text.partition("e")
-    if "." not in mantissa and mantissa.lstrip("-").isdigit():
-        mantissa += ".0"
-    return f"{mantissa}{e}{exponent}f"
-
-
-def shipped_value(key: str, params: Mapping[str, Any]) -> tuple[float, str]:
-    """The value written for `key` and its comment: the fitted value, or where the data does
-    not pin it (params' `undetermined`), the scored bound of its range, which fits as well."""
-    value = float(params[key])
-    und = (params.get("undetermined") or {}).get(key)
-    if not und:
-        return value, ""
-    bound, side = float(und["bound"]), und["side"]
-    note = (f"  // undetermined: any value {'>=' if side == 'above' else '<='} {bound:.3g} "
-            f"fits as well (fitted {value:.3g}); the bound is written")
-    return bound, note
-
-
-#: The sample's constant names, in the order PARAM_NAMES uses.
-HLSL_NAMES = {
-    "reject_radius": "g_fHDAORejectRadius",
-    "accept_radius": "g_fHDAOAcceptRadius",
-    "intensity": "g_fHDAOIntensity",
-    "normal_scale": "g_fNormalScale",
-    "accept_angle": "g_fAcceptAngle",
-}
+__all__ = ["HLSL_NAMES", "float_literal", "hlsl_constants", "shipped_value"]
 
 
 def hlsl_constants(params: Mapping[str, Any], scenes: Sequence[str]) -> str:
@@ -58,11 +28,7 @@ def hlsl_constants(params: Mapping[str, Any], scenes: Sequence[str]) -> str:
         if "mse_default" in params:
             err += f" (sample defaults: {params['mse_default']:.6g})"
         lines.append(err)
-    for key, name in HLSL_NAMES.items():
-        if key in params:
-            value, note = shipped_value(key, params)
-        else:
-            value, note = DEFAULTS[key], "  // not fitted (no normals): the sample's default"
+    for _, name, value, note in parameter_values(params):
         lines.append(f"static const float {name} = {float_literal(value)};{note}")
     lines += [
         f"static const int g_iHDAOQuality = {int(params['quality'])};",

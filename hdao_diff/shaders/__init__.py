@@ -7,6 +7,7 @@ adapter and return its output as a NumPy array (the check that the shipped pass 
 was fitted); `validate` compiles and validates one (glslangValidator, spirv-val, naga).
 """
 
+from ._constants import HLSL_NAMES, float_literal, parameter_values, shipped_value
 from ._emit import FORMS, LANGUAGES, STAGES, UNIFORM_FIELDS, Variant, emit, emit_variant
 from ._files import SHADER_FILES, shader_texts, write_shaders
 from ._runner import NoAdapterError, Runner, adapter_name, run_shader, validate
@@ -14,6 +15,7 @@ from ._toolchain import ShaderError
 
 __all__ = [
     "FORMS",
+    "HLSL_NAMES",
     "SHADER_FILES",
     "LANGUAGES",
     "STAGES",
@@ -25,8 +27,11 @@ __all__ = [
     "adapter_name",
     "emit",
     "emit_variant",
+    "float_literal",
+    "parameter_values",
     "run_shader",
     "shader_texts",
+    "shipped_value",
     "validate",
     "write_shaders",
 ]
