@@ -380,3 +380,52 @@ def test_cli(tmp_path, capsys):
     bad.write_text("{not json")
     assert main([str(bad), "--lang", "wgsl"]) == 1
     assert "not valid JSON" in capsys.readouterr().err
+
+
+# --- hdao-fit's shaders compute what was fitted -----------------------------------------------
+
+@pytest.mark.slow  # a fit
+def test_fit_writes_shaders_that_compute_the_fit(adapter, tmp_path):
+    """hdao-fit on an engine's own buffers (hardware depth, normals, a mask) leaves the three
+    baked shaders beside params.json; each, run on the fitted buffers, gives the operator's AO
+    at the params.json values."""
+    pytest.importorskip("optimistix")
+    from fit.app import run_fit_buffers
+    from fit.exr import write_exr
+
+    near, far = 0.5, 20.0
+    z = scenes.add_sky(scenes.sphere_on_floor(21, 27), "corner")
+    n = scenes.normals_from_depth(z)
+    mask = scenes.random_mask(21, 27, seed=2, p_true=0.85)
+    truth = dict(reject_radius=0.3, accept_radius=0.003, intensity=2.5, normal_scale=0.05,
+                 accept_angle=0.95, quality=2, kernel_scale=[1.0, 1.0], resolution=[27, 21])
+    d = scenes.encode_depth(z, "hardware", near, far).astype(np.float32)
+    _, z32 = _inputs("hardware", z)
+    n32 = n.astype(np.float32)
+    reference = _operator(z32, truth, n32, mask)
+
+    def exr(name, **channels):
+        path = str(tmp_path / f"{name}.exr")
+        write_exr(path, {k: np.ascontiguousarray(v, np.float32) for k, v in channels.items()})
+        return path
+
+    out = tmp_path / "out"
+    [params] = run_fit_buffers(
+        [exr("depth", Z=d)], [exr("ref", AO=reference)],
+        normals=[exr("n", **{"N.X": n[0], "N.Y": n[1], "N.Z": n[2]})],
+        mask=[exr("m", mask=mask.astype(np.float32))], depth_kind="hardware", near=near,
+        far=far, quality=2, kernel_scale=(1.0, 1.0), grid=False, out=str(out), progress=False,
+        echo=lambda *_: None)
+    from hdao_diff import load_params
+
+    fitted = load_params(out / "params.json")
+    shipped = {**fitted}
+    for key, und in (params.get("undetermined") or {}).items():
+        shipped[key] = und["bound"]
+    expected = _operator(z32, shipped, n32, mask)
+    for name in SHADER_FILES:
+        path = out / name
+        run = Runner(path)
+        assert run.variant.depth_kind == "hardware" and run.variant.normals and run.variant.mask
+        ao = run(d, normals=n32, mask=mask, near=near, far=far)
+        _compare(ao, expected, f"hdao-fit's {name}", z32, shipped, n32)
