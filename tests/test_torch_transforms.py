@@ -259,3 +259,49 @@ def test_forward_over_forward_on_plain():
     g = torch.autograd.grad(_op("plain", None)(z, x).sum(), x, create_graph=True)[0].sum()
     want = torch.autograd.grad(g, x)[0].sum()  # 1' H 1, summed over the AO
     _close(got.sum(), want, "jvp of jvp on kernel='plain'")
+
+
+# --- edges: an empty batch, parameters the compute dtype cannot hold, checks under vmap ----
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_empty_batch_on_every_kernel(kernel):
+    """(0, 1, H, W) gives an empty AO, and empty gradients, without calling into a kernel."""
+    z = torch.ones((0, 1, H, W), dtype=torch.float64, requires_grad=True)
+    n = torch.ones((0, 3, H, W), dtype=torch.float64)
+    r = torch.tensor(0.07, dtype=torch.float64, requires_grad=True)
+    ao = hdt.hdao(z, r, normals=n, quality=1, temperature=0.2, kernel=kernel)
+    assert ao.shape == (0, 1, H, W)
+    gz, gr = torch.autograd.grad(ao.sum(), (z, r), allow_unused=True, materialize_grads=True)
+    assert gz.shape == z.shape and float(gr) == 0.0
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("name,value,tensor", [
+    ("intensity", 1e39, False), ("intensity", 1e39, True), ("reject_radius", 1e-50, False),
+    ("reject_radius", 1e-50, True), ("temperature", 1e-50, False),
+], ids=["intensity-float", "intensity-tensor", "reject-float", "reject-tensor", "temperature"])
+def test_a_parameter_float32_cannot_hold_is_a_parameter_error(kernel, name, value, tensor):
+    """Checked as the kernel computes with it: float32 depth overflows 1e39 to inf and flushes
+    1e-50 to 0 (float64 holds both)."""
+    from hdao_diff._errors import ParameterError
+
+    z = torch.full((1, 1, H, W), 2.0)
+    kw = {"temperature": 0.2, name: torch.tensor(value, dtype=torch.float64) if tensor else value}
+    with pytest.raises(ParameterError, match=f"{name}: .*float32"):
+        hdt.hdao(z, quality=1, kernel=kernel, **kw)
+    assert torch.isfinite(hdt.hdao(z.double(), quality=1, kernel=kernel, **kw)).all()
+
+
+def test_value_checks_run_eagerly_and_are_skipped_under_vmap():
+    """NaN depth: a NonFiniteError in eager; under vmap the checks are skipped (documented), as
+    under torch.compile, and the NaN reaches the output."""
+    from hdao_diff._errors import NonFiniteError
+
+    (z, p), _ = _scene("none")
+    z = z.clone()
+    z[..., 3, 4] = float("nan")
+    f = _op("plain", None)
+    with pytest.raises(NonFiniteError, match="z:"):
+        f(z, p)
+    assert torch.isnan(func.vmap(f, in_dims=(None, 0))(z, p[None].repeat(2, 1))).any()
