@@ -24,9 +24,11 @@ longer to compile, once per (quality, mode). This is the "compiled" kernel
 If inductor fails (e.g. no C++ toolchain), a warning says why and the eager functions run.
 
 Forward mode (torch.func.jvp, forward_ad) has its own hand-written rule, per gather and eager.
-Double backward (create_graph=True, e.g. gradgradcheck) falls back to the plain kernel's loop
-under autograd: differentiable, but without the memory savings. Hard mode has zero derivatives
-and builds no graph at all.
+With grad mode on in the backward (create_graph=True, every torch.func reverse transform) the
+same closed-form backward runs eagerly on the saved tensors, so autograd and torch.func
+differentiate it again (gradgradcheck, grad of grad, hessian). Every rule is torch operations,
+so torch.func.vmap batches the Function (generate_vmap_rule); under torch.func the compiled
+functions give way to the eager ones. Hard mode has zero derivatives and builds no graph.
 """
 
 from __future__ import annotations

@@ -6,8 +6,11 @@
   kernels for tracing, reverse mode through `register_autograd`), so
   `torch.compile(fullgraph=True)` sees one opaque op and `torch.library.opcheck` holds;
 - in eager, an autograd.Function around the op adds forward mode (`torch.func.jvp`,
-  forward_ad) through the JVP kernel, and double backward (create_graph) through the shared
-  kernel's plain loop under autograd. Under torch.compile, reverse mode only.
+  forward_ad) through the JVP kernel; second derivatives (create_graph, grad of grad, hessian,
+  grad of jvp) differentiate the shared kernel's plain loop with torch.func (`_NativeVJP`,
+  `_NativeJVP`: their values still come from the kernel). Under torch.compile, reverse mode
+  only;
+- torch.func.vmap: each op's vmap rule folds the vmapped dim into the kernel's batch dim.
 
 Operands: z (B, H, W), normals (B, 3, H, W) or None, mask (B, H, W) bool or None, params (6,)
 shared by the batch or (B, 6) (`PARAM_NAMES`, then the temperature), offsets (G, 2) int32 and
