@@ -12,7 +12,7 @@ from typing import Any
 from .._errors import ParameterError
 from .._params import DEPTH_KINDS, check_choice
 from .._params_file import _read, load_params, load_report
-from .._pattern import NORMAL_PAIRS, RINGS, TOTAL_WEIGHTS, WEIGHTS
+from .._pattern import NORMAL_PAIRS, TOTAL_WEIGHTS
 from . import _pass, _resources
 from ._constants import float_literal, parameter_values
 from ._syntax import SYNTAX, Syntax
@@ -127,18 +127,8 @@ def _vec(s: Syntax, ty: str, values) -> str:
 
 
 def _tables(s: Syntax, v: Variant) -> list[str]:
-    offsets = [o for ring in RINGS for o in ring]
-    weights = [w for ring in WEIGHTS for w in ring]
     k = 3 if v.normals else 2
-    out = ["// Spec \"Sample pattern\": gather offsets (x right, y down) at 1024x768, rings 1..4",
-           "// (quality q uses the first 2, 6, 12, 20)."]
-    out += s.array("float2", "g_f2HDAORingPattern",
-                   [_vec(s, "float2", map(float_literal, o)) for o in offsets])
-    out.append("// The lane weights x, y, z, w of each gather: the sample's constants.")
-    out += s.array("float4", "g_f4HDAORingWeight",
-                   [_vec(s, "float4", map(float_literal, w)) for w in weights])
-    out += s.array("int", "g_iHDAONumGathers", [str(sum(len(r) for r in RINGS[:q]))
-                                                for q in range(1, 5)])
+    out: list[str] = []
     out.append(f"// k * total weight per quality (spec \"Result\"), k = {k}"
                f"{' with normals' if v.normals else ' without normals'}.")
     out += s.array("float", "g_fHDAONormalisation",

@@ -9,6 +9,9 @@ helpers (`RESOURCES`); everything else is shared text.
 
 from __future__ import annotations
 
+from .._pattern import RINGS, WEIGHTS
+from ._constants import float_literal
+
 # --- Depth encodings (spec: "Inputs") ---------------------------------------------------------
 
 DEPTH_LINEAR = """
@@ -107,9 +110,6 @@ fn float HDAONormalGate(int2 i2Pixel, int2 i2Size) {
 PASS_HEAD = """
 // The AO of one pixel.
 fn float HDAO(int2 i2Pixel) {
-    let int2 i2Size = HDAOSize();
-    let float2 f2Size = $float2(i2Size);
-    let float2 f2KernelScale = HDAOKernelScale(f2Size);
     let float fDepth = HDAOLoadDepth(i2Pixel);
     let float4 f4Depth = $float4(fDepth, fDepth, fDepth, fDepth);
     // Spec "Inputs", sky: a pixel no geometry covers gets AO = 1.
@@ -131,51 +131,74 @@ PASS_CENTRE = """
 
 PASS_NORMALS_CENTRE = """
     // Spec "Normals": f <= 0.5 (a flat region) gives no occlusion at all.
-    let float fGate = HDAONormalGate(i2Pixel, i2Size);
+    let float fGate = HDAONormalGate(i2Pixel, HDAOSize());
     if (fGate == 0.0) {
         return 1.0;
     }
     let float fCenterZN = fCenterZ + HDAOUnit(HDAOLoadNormal(i2Pixel)).z * $g_fNormalScale;
 """
 
-PASS_LOOP = """
-    var float fOcclusion = 0.0;
-    for iGather < g_iHDAONumGathers[$g_iHDAOQuality - 1] {
-        // Spec "Sample pattern": r = floor(scale * offset + 0.5), halves rounding up.
-        let float2 f2Offset = f2KernelScale * g_f2HDAORingPattern[iGather];
-        let float2 f2R = floor(f2Offset + 0.5 + g_fHDAORoundingSlack);
-        // The quad whose top-left is the pixel + r, gathered at its centre (the corner shared
-        // by its four texels): lanes x, y, z, w are r + (0, 1), (1, 1), (1, 0), (0, 0).
-        let float2 f2UV = ($float2(i2Pixel) + f2R + 1.0) / f2Size;
-        // Its twin, the quad mirrored through the pixel (top-left -(r + (1, 1))): lanes z, w,
-        // x, y there are the exact reflections of lanes x, y, z, w here.
-        let float2 f2MirrorUV = ($float2(i2Pixel) - f2R) / f2Size;
-        let float4 f4D = HDAOGatherDepth(f2UV);
-        let float4 f4MirrorD = HDAOGatherDepth(f2MirrorUV).zwxy;
-        // Spec "Inputs", sky: a sky sample never passes.
-        let float4 f4Geometry = HDAOGeometry(f4D) * HDAOGeometry(f4MirrorD);
-        let float4 f4Z = HDAOCameraZ(f4D);
-        let float4 f4MirrorZ = HDAOCameraZ(f4MirrorD);
-        // Spec "Valley test": a twin pair is a valley when both of its samples pass.
-        var float4 f4Valley = HDAOValley(fCenterZ - f4Z) * HDAOValley(fCenterZ - f4MirrorZ);
+GATHER = """
+// One gather of the pattern (spec "Sample pattern"): the weighted valleys of its four lanes,
+// lanes x, y, z, w at once. f2Pattern is its offset at 1024x768, f4Weight its lane weights.
+fn float4 HDAOGather(int2 i2Pixel, float fCenterZ,$centre_zn float2 f2Pattern, float4 f4Weight) {
+    let float2 f2Size = $float2(HDAOSize());
+    // r = floor(scale * offset + 0.5), halves rounding up.
+    let float2 f2Offset = HDAOKernelScale(f2Size) * f2Pattern;
+    let float2 f2R = floor(f2Offset + 0.5 + g_fHDAORoundingSlack);
+    // The quad whose top-left is the pixel + r, gathered at its centre (the corner shared by
+    // its four texels): lanes x, y, z, w are r + (0, 1), (1, 1), (1, 0), (0, 0).
+    let float2 f2UV = ($float2(i2Pixel) + f2R + 1.0) / f2Size;
+    // Its twin, the quad mirrored through the pixel (top-left -(r + (1, 1))): lanes z, w, x, y
+    // there are the exact reflections of lanes x, y, z, w here.
+    let float2 f2MirrorUV = ($float2(i2Pixel) - f2R) / f2Size;
+    let float4 f4D = HDAOGatherDepth(f2UV);
+    let float4 f4MirrorD = HDAOGatherDepth(f2MirrorUV).zwxy;
+    // Spec "Inputs", sky: a sky sample never passes.
+    let float4 f4Geometry = HDAOGeometry(f4D) * HDAOGeometry(f4MirrorD);
+    let float4 f4Z = HDAOCameraZ(f4D);
+    let float4 f4MirrorZ = HDAOCameraZ(f4MirrorD);
+    // Spec "Valley test": a twin pair is a valley when both of its samples pass.
+    var float4 f4Valley = HDAOValley(fCenterZ - f4Z) * HDAOValley(fCenterZ - f4MirrorZ);
+$normals    // Each valley adds its lane weight.
+    return f4Weight * (f4Valley * f4Geometry);
+}
+
+// S + the terms of one gather, lane by lane in x, y, z, w order.
+fn float HDAOAdd(float fSum, float4 f4Terms) {
+    return (((fSum + f4Terms.x) + f4Terms.y) + f4Terms.z) + f4Terms.w;
+}
 """
 
-PASS_LOOP_NORMALS = """
-        // Spec "Normals": the same test on the normal-offset depths z + nz * normal scale.
-        let float4 f4ZN = f4Z + HDAOGatherUnitNZ(f2UV) * $g_fNormalScale;
-        let float4 f4MirrorZN = f4MirrorZ + HDAOGatherUnitNZ(f2MirrorUV).zwxy * $g_fNormalScale;
-        f4Valley += HDAOValley(fCenterZN - f4ZN) * HDAOValley(fCenterZN - f4MirrorZN);
+GATHER_NORMALS = """
+    // Spec "Normals": the same test on the normal-offset depths z + nz * normal scale.
+    let float4 f4ZN = f4Z + HDAOGatherUnitNZ(f2UV) * $g_fNormalScale;
+    let float4 f4MirrorZN = f4MirrorZ + HDAOGatherUnitNZ(f2MirrorUV).zwxy * $g_fNormalScale;
+    f4Valley += HDAOValley(fCenterZN - f4ZN) * HDAOValley(fCenterZN - f4MirrorZN);
 """
 
-PASS_LOOP_END = """
-        // Each valley adds its lane weight to S, summed lane by lane in x, y, z, w order.
-        let float4 f4Terms = g_f4HDAORingWeight[iGather] * (f4Valley * f4Geometry);
-        fOcclusion += f4Terms.x;
-        fOcclusion += f4Terms.y;
-        fOcclusion += f4Terms.z;
-        fOcclusion += f4Terms.w;
-    }
-"""
+
+def _gathers(normals: bool) -> str:
+    """The pattern as one call per gather, ring by ring (quality q runs rings 1..q), the
+    sample's offsets and lane weights as the arguments: no table indexed at run time (naga
+    copies a constant array at each dynamic index)."""
+    centre = "fCenterZ, fCenterZN" if normals else "fCenterZ"
+    out = ["    var float fOcclusion = 0.0;"]
+    for ring, (offsets, weights) in enumerate(zip(RINGS, WEIGHTS, strict=True), start=1):
+        indent = "    "
+        out.append(f"    // Spec \"Sample pattern\", ring {ring}: {len(offsets)} gathers")
+        if ring > 1:
+            out.append(f"    if ($g_iHDAOQuality >= {ring}) {{")
+            indent = "        "
+        for o, w in zip(offsets, weights, strict=True):
+            pattern = f"$float2({', '.join(map(float_literal, o))})"
+            weight = f"$float4({', '.join(map(float_literal, w))})"
+            out.append(f"{indent}fOcclusion = HDAOAdd(fOcclusion, HDAOGather(i2Pixel, "
+                       f"{centre}, {pattern}, {weight}));")
+        if ring > 1:
+            out.append("    }")
+    return "\n".join(out) + "\n"
+
 
 PASS_GATE = """
     fOcclusion = fOcclusion * fGate;
@@ -209,16 +232,15 @@ def pass_text(depth_kind: str, normals: bool, mask: bool, composite: bool) -> st
     parts = [depth, COMMON]
     if normals:
         parts.append(NORMALS)
+    gather = GATHER.replace("$centre_zn", " float fCenterZN," if normals else "")
+    parts.append(gather.replace("$normals", GATHER_NORMALS.lstrip("\n") if normals else ""))
     body = [PASS_HEAD]
     if mask:
         body.append(PASS_MASK)
     body.append(PASS_CENTRE)
     if normals:
         body.append(PASS_NORMALS_CENTRE)
-    body.append(PASS_LOOP)
-    if normals:
-        body.append(PASS_LOOP_NORMALS)
-    body.append(PASS_LOOP_END)
+    body.append(_gathers(normals))
     if normals:
         body.append(PASS_GATE)
     body.append(PASS_RESULT)

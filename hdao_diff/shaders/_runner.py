@@ -325,12 +325,16 @@ class Runner:
         group, out, _keep, hw = self._bind_group(depth, **{
             "normals": None, "mask": None, "colour": None, "params": None, "near": None,
             "far": None, **inputs})
+        # Waiting on a 4-byte read-back (queued after the pass) ends with the pass: wgpu-py's
+        # on_submitted_work_done_sync fails in 0.32.
+        wgpu = _wgpu()
+        fence = self._device.create_buffer(size=4, usage=wgpu.BufferUsage.COPY_SRC)
         times = []
         for i in range(repeats + 1):
             cmd = self._encode(group, out, hw)
             t0 = time.perf_counter()
             self._device.queue.submit([cmd])
-            self._device.queue.on_submitted_work_done_sync()
+            self._device.queue.read_buffer(fence)
             if i:
                 times.append((time.perf_counter() - t0) * 1e3)
         return times
