@@ -305,3 +305,39 @@ def test_value_checks_run_eagerly_and_are_skipped_under_vmap():
     with pytest.raises(NonFiniteError, match="z:"):
         f(z, p)
     assert torch.isnan(func.vmap(f, in_dims=(None, 0))(z, p[None].repeat(2, 1))).any()
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_vmap_over_a_batch_with_masks_and_normals(kernel):
+    """vmap over V items of a (2, C, H, W) batch, the mask and the normals vmapped too and the
+    parameters per item: the vmapped dim joins the kernel's batch."""
+    gen = torch.Generator().manual_seed(5)
+    zs, ns, ms = [], [], []
+    for s in range(V * 2):
+        (z, n, _), m = _scene("normals", seed=s)[0], torch.tensor(scenes.random_mask(H, W,
+                                                                                    seed=s))
+        zs.append(z[0])
+        ns.append(n[0])
+        ms.append(m[None])
+    z = torch.stack(zs).reshape(V, 2, 1, H, W)
+    n = torch.stack(ns).reshape(V, 2, 3, H, W)
+    m = torch.stack(ms).reshape(V, 2, 1, H, W)
+    p = torch.tensor(PARAMS, dtype=torch.float64) * (1 + 0.1 * torch.rand((V, 5), generator=gen,
+                                                                          dtype=torch.float64))
+
+    def f(kernel):
+        return lambda z, n, m, p: _op(kernel, m)(z, n, p)
+
+    got = func.vmap(f(kernel))(z, n, m, p)
+    want = torch.stack([f("plain")(*x) for x in zip(z, n, m, p, strict=True)])
+    _close(got, want, f"vmap over a batch on kernel={kernel!r}")
+    w = _weight(z.shape[1:])
+    got = func.vmap(func.grad(lambda *x: (f(kernel)(*x) * w).sum(), argnums=(0, 1, 3)))(
+        z, n, m, p)
+    rows = []
+    for x in zip(z, n, m, p, strict=True):
+        leaves = _leaves((x[0], x[1], x[3]))
+        rows.append(torch.autograd.grad((f("plain")(leaves[0], leaves[1], x[2], leaves[2])
+                                         * w).sum(), leaves))
+    _close(got, [torch.stack(c) for c in zip(*rows, strict=True)],
+           f"vmap(grad) over a batch on kernel={kernel!r}")

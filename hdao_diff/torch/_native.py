@@ -211,7 +211,7 @@ def _items(x, d, v):
     if x is None:
         return None
     x = x.expand(v, *x.shape) if d is None else x.movedim(d, 0)
-    return x.reshape(-1, *x.shape[2:])
+    return x.reshape(v * x.shape[1], *x.shape[2:])
 
 
 def _param_items(p, d, v, b):
@@ -234,8 +234,8 @@ def _recipe_unbatched(in_dims):
         raise ShapeError("hdao_diff native ops: the recipe (offsets, weights) cannot be vmapped")
 
 
-def _unfold(x, v):
-    return x.reshape(v, -1, *x.shape[1:])
+def _unfold(x, v, b):
+    return x.reshape(v, b, *x.shape[1:])
 
 
 @hdao_op.register_vmap
@@ -245,7 +245,7 @@ def _(info, in_dims, z, normals, mask, params, offsets, weights, total, soft):
     v, b = info.batch_size, _batch(z, dz)
     ao, res = hdao_op(_items(z, dz, v), _items(normals, dn, v), _items(mask, dm, v),
                       _param_items(params, dp, v, b), offsets, weights, total, soft)
-    return (_unfold(ao, v), _unfold(res, v)), (0, 0)
+    return (_unfold(ao, v, b), _unfold(res, v, b)), (0, 0)
 
 
 @vjp_op.register_vmap
@@ -258,7 +258,8 @@ def _(info, in_dims, g, z, normals, mask, params, offsets, weights, total, soft,
                         _items(mask, dm, v), _param_items(params, dp, v, b), offsets, weights,
                         total, soft, _items(res, in_dims[9], v), need_z, need_normals,
                         need_params)
-    outs = [(_unfold(x, v), 0) if x.numel() or x.dim() > 1 else (x, None) for x in (gz, gn, gp)]
+    # an output not needed is a 1-D empty tensor, shared by the items
+    outs = [(_unfold(x, v, b), 0) if x.dim() > 1 else (x, None) for x in (gz, gn, gp)]
     return tuple(o for o, _ in outs), tuple(d for _, d in outs)
 
 
@@ -272,7 +273,7 @@ def _(info, in_dims, z, normals, mask, params, offsets, weights, total, soft, t_
                   _param_items(params, dp, v, b), offsets, weights, total, soft,
                   _items(t_z, in_dims[8], v), _items(t_normals, in_dims[9], v),
                   _param_items(t_params, in_dims[10], v, b))
-    return _unfold(t_ao, v), 0
+    return _unfold(t_ao, v, b), 0
 
 
 # --- eager: reverse and forward mode, and what differentiates them again ----------------------
