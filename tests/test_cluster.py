@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -23,6 +22,7 @@ ray = pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")
 
 from fit import cluster  # noqa: E402
+from fit._signals import TEST_STAGE_ENV  # noqa: E402
 from fit.scenes import get_scene  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]  # renders and fits on Ray
@@ -118,19 +118,18 @@ def test_an_interrupted_driver_reruns_only_what_had_not_finished(address, tmp_pa
     out = tmp_path / "gt"
     args = ["--scene", "crevices", "--views", "3", "--resolution", "128", "--spp", "1024",
             "--out", str(out), "--no-progress", "--ray", address]
-    code = "import sys; from fit.cli import render_main; sys.exit(render_main(sys.argv[1:]))"
-    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
-    proc = subprocess.Popen([sys.executable, "-c", code, *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 90
-    while not list(out.glob("crevices.view*.json")) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)  # Ctrl-C
-    _, err = proc.communicate(timeout=60)
+    code = "from fit.cli import render_main; render_main()"  # the installed command
+    # Ctrl-C (a real SIGINT) once the first render is stored: test-only, see fit._signals
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+           TEST_STAGE_ENV: "ray-result"}
+    proc = subprocess.run([sys.executable, "-c", code, *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=300)
     finished = sorted(p.name for p in out.glob("crevices.view*.json"))
-    assert proc.returncode == 130, err
-    assert 1 <= len(finished) < 3, finished
-    # Ctrl-C cancelled the render still in flight
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.splitlines() == ["hdao-render: interrupted"], proc.stderr
+    assert len(finished) == 1, finished
+    assert [p.name for p in out.iterdir() if ".tmp" in p.name] == []
+    # Ctrl-C cancelled the renders still in flight (the driver's exit ends them regardless)
     deadline = time.monotonic() + 20
     while _render_tasks() and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -142,6 +141,26 @@ def test_an_interrupted_driver_reruns_only_what_had_not_finished(address, tmp_pa
     run = json.loads((out / "run.json").read_text())
     cached = sorted(f"crevices.view{r['view']}.json" for r in run["renders"] if r["cached"])
     assert cached == finished
+
+
+@pytest.mark.parametrize("which", ["render", "fit"])
+def test_ctrl_c_right_after_the_ray_tasks_are_submitted(which, address, tmp_path):
+    main = {"render": "render_main", "fit": "fit_main"}[which]
+    args = ["--scene", "crevices", "--views", "1", "--resolution", "32", "--spp", "64",
+            "--no-progress", "--ray", address]
+    args += (["--out", str(tmp_path / "gt")] if which == "render" else
+             ["--out", str(tmp_path / "o"), "--cache", str(tmp_path / "c")])
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", TEST_STAGE_ENV: "ray-submit"}
+    proc = subprocess.run([sys.executable, "-c", f"from fit.cli import {main}; {main}()", *args],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.splitlines() == [f"hdao-{which}: interrupted"], proc.stderr
+    for folder in (tmp_path / "gt", tmp_path / "o"):
+        assert not folder.exists() or list(folder.iterdir()) == []
+    deadline = time.monotonic() + 20
+    while _render_tasks() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _render_tasks() == []
 
 
 def _free_port() -> int:
