@@ -33,6 +33,7 @@ from hdao_diff.shaders import (
     ShaderError,
     Variant,
     emit,
+    float_literal,
     validate,
     write_shaders,
 )
@@ -325,6 +326,16 @@ def test_validation_reports_errors(adapter):
     src = emit(None, "wgsl", form="uniform").replace("let f2UV", "let f2UV: i32")
     with pytest.raises(ShaderError, match="wgpu|naga"):
         validate(src)
+
+
+def test_emit_from_a_module():
+    hdt = pytest.importorskip("hdao_diff.torch")
+    m = hdt.HDAO(reject_radius=0.05, intensity=3.0, quality=3)
+    p = m.to_params(resolution=(64, 48))
+    text = emit(p, "wgsl", normals=False)
+    assert f"const g_fHDAORejectRadius: f32 = {float_literal(p['reject_radius'])};" in text
+    assert "const g_iHDAOQuality: i32 = 3;" in text
+    assert "const g_fHDAOKernelScaleX: f32 = 0.0625f;" in text  # 64 / 1024 at 64x48
 
 
 def test_generated_text_names_the_spec_steps():

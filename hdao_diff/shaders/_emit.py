@@ -257,7 +257,8 @@ def emit(
 ) -> str:
     """The HDAO pass (hard mode) as HLSL, GLSL 4.50 or WGSL source text.
 
-    params: a params.json path or mapping (the fitted constants; needed for the baked form).
+    params: a params.json path or mapping (the fitted constants; needed for the baked form),
+        e.g. an HDAO module's `to_params()`.
     form: "baked" (the constants as literals: undetermined parameters ship their bound) or
         "uniform" (every parameter in the uniform block, see UNIFORM_FIELDS).
     depth_kind: the depth buffer's encoding (hardware / reversed take the camera's near and far

@@ -1,10 +1,10 @@
 """The HDAO pass, hard mode, written once in the neutral notation of `_syntax` (see there).
 
-Each block names the spec's step it implements (/HDAO_SPEC.md's section titles in quotes). The
+Each block names the spec's step it implements (HDAO_SPEC.md's section titles, quoted). The
 pass mirrors `hdao_diff._kernel` (the readable definition) and the HDAO10.1 sample's structure:
 per gather, two `Gather`s (the quad at r and its mirror through the pixel), the four lanes as
 one 4-wide vector. Texture access, sizes and the bool-to-float compare are the only per-language
-helpers (`RESOURCES`); everything else is shared text.
+helpers (`_resources`); everything else is shared text.
 """
 
 from __future__ import annotations
