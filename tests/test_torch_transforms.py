@@ -295,16 +295,18 @@ def test_a_parameter_float32_cannot_hold_is_a_parameter_error(kernel, name, valu
 
 def test_value_checks_run_eagerly_and_are_skipped_under_vmap():
     """NaN depth: a NonFiniteError in eager; under vmap the checks are skipped (documented), as
-    under torch.compile, and the NaN reaches the output."""
+    under torch.compile, and the kernel's finite mask takes the NaN texel for sky."""
     from hdao_diff._errors import NonFiniteError
 
     (z, p), _ = _scene("none")
-    z = z.clone()
-    z[..., 3, 4] = float("nan")
-    f = _op("plain", None)
-    with pytest.raises(NonFiniteError, match="z:"):
-        f(z, p)
-    assert torch.isnan(func.vmap(f, in_dims=(None, 0))(z, p[None].repeat(2, 1))).any()
+    bad, sky = z.clone(), z.clone()
+    bad[..., 3, 4], sky[..., 3, 4] = float("nan"), float("inf")
+    ps = p[None].repeat(2, 1)
+    for kernel in KERNELS:
+        f = func.vmap(_op(kernel, None), in_dims=(None, 0))
+        with pytest.raises(NonFiniteError, match="z:"):
+            _op(kernel, None)(bad, p)
+        assert torch.equal(f(bad, ps), f(sky, ps)), kernel
 
 
 @pytest.mark.parametrize("kernel", KERNELS)
