@@ -14,6 +14,7 @@ float32, this machine's threads).
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import time
@@ -66,6 +67,7 @@ def main(argv=None) -> None:
     normals = np.stack([0.2 * rng.standard_normal((h, w)), 0.2 * rng.standard_normal((h, w)),
                         -np.ones((h, w))])
     mask = rng.random((h, w)) < 0.9
+    load = [os.getloadavg()[0]]
     rows = []
     cases = [(q, False) for q in (1, 2, 3, 4)] + [(4, True)]
     for quality, effects in cases:
@@ -83,6 +85,7 @@ def main(argv=None) -> None:
         row["native CPU kernel"] = _native_ms(z, normals if effects else None, mask, quality,
                                               a.repeats)
         rows.append(row)
+    load.append(os.getloadavg()[0])
     keys = [f"{lang} {stage}" for lang, stage in FORMS] + ["native CPU kernel"]
     lines = [
         "# The emitted shaders' timings",
@@ -92,7 +95,10 @@ def main(argv=None) -> None:
         "after a warm-up; baked constants (the sample's defaults, kernel scale "
         f"({w / 1024:g}, {h / 768:g})), linear depth.",
         "",
-        f"Adapter: {adapter_name()}; CPU: {platform.processor() or platform.machine()}. No "
+        f"Adapter: {adapter_name()}; CPU: {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cores, load average {load[0]:.1f} at the start and {load[1]:.1f} "
+        "at the end (lavapipe and the native kernel share those cores with whatever else "
+        "runs: compare figures of one run). No "
         "machine with a Vulkan GPU was at hand for these figures: on a GPU the pass is a "
         "full-screen pass like any other, and `hdao_diff.shaders.Runner.time_ms` measures it "
         "there the same way.",
