@@ -2,9 +2,12 @@
 ``hdao-fit`` (:func:`fit_main`) fits HDAO to it.
 
 Exit codes, the same for both: 0 done; 2 a usage error (an unknown option, or a value argparse
-rejects: a count below its minimum, a malformed resolution); 1 a failure once the arguments
-parsed (a missing or unreadable input file, an unknown scene, a failed render or fit, a Ray
-cluster that cannot be reached); 130 interrupted. Each error is one line on stderr.
+rejects: every numeric argument has a range, `fit._options`); 1 any failure once the arguments
+parsed (a missing or unreadable input file, an unknown scene, a fit that would not fit in
+memory, a failed render or fit, a Ray cluster that cannot be reached); 130 interrupted, at any
+moment (`fit._signals`). Each is one line on stderr (``--debug`` adds a failure's traceback),
+and outputs are written only once everything they report has been computed. Parsing imports
+neither JAX nor Mitsuba.
 """
 
 from __future__ import annotations
