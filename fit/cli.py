@@ -21,7 +21,7 @@ import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 
-from . import _options, _signals
+from . import _signals  # stdlib only: in place before anything heavy loads
 
 __all__ = ["fit_main", "render_main"]
 
@@ -91,10 +91,13 @@ def _float_in(lo: float, hi: float, what: str):
     return parse
 
 
-_TINY, _HUGE = _options.FLOAT32_RANGE
-#: A positive length the fit computes with in float32.
-_length = _float_in(_TINY, _HUGE, f"a finite number > 0 (a normal float32: {_TINY:.3g} to "
-                    f"{_HUGE:.3g})")
+def _length(text: str) -> float:
+    """A positive length the fit computes with in float32."""
+    from ._options import FLOAT32_RANGE
+
+    tiny, huge = FLOAT32_RANGE
+    return _float_in(tiny, huge, f"a finite number > 0 (a normal float32: {tiny:.3g} to "
+                     f"{huge:.3g})")(text)
 
 
 def _resolution(text: str) -> tuple[int, int]:
@@ -186,9 +189,22 @@ def _main(prog: str, parse: Callable[[Sequence[str] | None], argparse.Namespace]
         os._exit(code)
 
 
-_spp = _int_in(*_options.SPP_RANGE)
-_seed = _int_in(*_options.SEED_RANGE)
-_views = _int_in(1, _options.MAX_VIEWS)
+def _spp(text: str) -> int:
+    from ._options import SPP_RANGE
+
+    return _int_in(*SPP_RANGE)(text)
+
+
+def _seed(text: str) -> int:
+    from ._options import SEED_RANGE
+
+    return _int_in(*SEED_RANGE)(text)
+
+
+def _views(text: str) -> int:
+    from ._options import MAX_VIEWS
+
+    return _int_in(1, MAX_VIEWS)(text)
 
 
 def _render_parser() -> argparse.ArgumentParser:
@@ -315,11 +331,13 @@ def _kernel_scale(text: str) -> tuple[float, float]:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected SX or SX,SY numbers, got {text!r}") from None
-    top = _options.MAX_KERNEL_SCALE
+    from ._options import MAX_KERNEL_SCALE, MAX_SIDE
+
+    top = MAX_KERNEL_SCALE
     if len(vals) not in (1, 2) or not all(math.isfinite(v) and 0 < v <= top for v in vals):
         raise argparse.ArgumentTypeError(f"expected SX or SX,SY with values in (0, {top:g}] "
                                          f"(beyond, the pattern reaches past a "
-                                         f"{_options.MAX_SIDE}-pixel image), got {text!r}")
+                                         f"{MAX_SIDE}-pixel image), got {text!r}")
     return (vals[0], vals[-1])
 
 
@@ -331,7 +349,14 @@ def _channels(text: str) -> tuple[str, str, str]:
 
 
 def fit_parser() -> argparse.ArgumentParser:
-    from ._options import DEFAULT_RESOLUTION, DEFAULT_SPP, LOSSES, QUALITY_CHOICES, SOLVERS
+    from ._options import (
+        DEFAULT_RESOLUTION,
+        DEFAULT_SPP,
+        FOV_RANGE,
+        LOSSES,
+        QUALITY_CHOICES,
+        SOLVERS,
+    )
     from .scenes import BUILTIN, DEFAULT_SCENE
 
     p = _OneLineParser(
@@ -383,7 +408,7 @@ def fit_parser() -> argparse.ArgumentParser:
                    "linear camera Z; the far-plane clear value is sky (default %(default)s)")
     b.add_argument("--near", type=_length, help="near plane (hardware / reversed depth)")
     b.add_argument("--far", type=_length, help="far plane (hardware / reversed depth)")
-    fov_lo, fov_hi = _options.FOV_RANGE
+    fov_lo, fov_hi = FOV_RANGE
     b.add_argument("--fov", type=_float_in(fov_lo, fov_hi, f"degrees in [{fov_lo:g}, {fov_hi:g}]"),
                    default=None,
                    help=f"horizontal field of view in degrees ({fov_lo:g} to {fov_hi:g}); with "
