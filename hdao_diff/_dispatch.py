@@ -50,6 +50,8 @@ def _load() -> tuple[Any, str | None]:
     if not _loaded:
         try:
             _loaded.append((_native.load(), None))
+        except ParameterError:  # HDAO_NUM_THREADS / HDAO_ISA invalid: the user's to fix
+            raise
         except Exception as exc:  # an absent or unloadable extension: the compiled path runs
             _loaded.append((None, f"{type(exc).__name__}: {exc}"))
     return _loaded[0]
@@ -81,7 +83,10 @@ def choose(kernel: str | None, device: str) -> str:
 
 def native_status() -> dict[str, Any]:
     """Whether the library loaded, from where, its SIMD code path and default thread count."""
-    lib, why = _load()
+    try:
+        lib, why = _load()
+    except ParameterError as exc:
+        return {"loaded": False, "reason": f"ParameterError: {exc}", "invalid_environment": True}
     if lib is None:
         return {"loaded": False, "reason": why}
     return {
@@ -107,11 +112,13 @@ def kernel_info(kernel: str | None = None) -> dict[str, Any]:
     for device in ("cpu", "cuda"):
         try:
             info[device] = choose(want, device)
-        except KernelUnavailableError as exc:
+        except (KernelUnavailableError, ParameterError) as exc:
             info[device] = f"error: {exc}"
     status = native_status()
     info["native"] = status
-    if want == "auto":
+    if status.get("invalid_environment") and want in ("auto", "native"):
+        why = f"CPU calls raise {status['reason']}"
+    elif want == "auto":
         if status["loaded"]:
             why = (f"auto: CPU inputs run the native kernel ({status['isa']}, "
                    f"{status['threads']} threads by default); CUDA inputs the compiled path")

@@ -68,6 +68,10 @@ MSAA_POSITIONS: dict[int, tuple[tuple[int, int], ...]] = {
 }
 
 QUALITIES = (1, 2, 3, 4)
+
+#: The largest kernel scale per axis: it keeps every ring offset (at most 7 * scale + 1
+#: texels) far inside the kernels' 32-bit texel offsets.
+MAX_KERNEL_SCALE = 65536.0
 REFERENCE_SIZE = (1024, 768)
 
 
@@ -95,6 +99,9 @@ def check_kernel_scale(kernel_scale: object, width: int, height: int) -> tuple[f
         ) from None
     if not (math.isfinite(sx) and math.isfinite(sy)) or sx < 0 or sy < 0:
         raise ParameterError(f"kernel_scale: expected finite values >= 0, got ({sx}, {sy})")
+    if sx > MAX_KERNEL_SCALE or sy > MAX_KERNEL_SCALE:
+        raise ParameterError(f"kernel_scale: expected values <= {MAX_KERNEL_SCALE:g}, got "
+                             f"({sx}, {sy})")
     return (sx, sy)
 
 

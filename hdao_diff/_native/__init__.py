@@ -23,6 +23,7 @@ a copy. Tangents are (B, K, ...) (t_params (B, K, 6)); outputs are dense and ful
 from __future__ import annotations
 
 import ctypes
+import enum
 import importlib.util
 from dataclasses import dataclass, field
 from typing import Any
@@ -42,6 +43,32 @@ MODULE = "hdao_diff._native._lib"
 
 class NativeError(HDAOError, RuntimeError):
     """The native library is absent, or a call failed for a reason other than its inputs."""
+
+
+class Status(enum.IntEnum):
+    """hdao_status (hdao_native.h): what a native call returns."""
+
+    OK = 0
+    PARAMS = 1  # a batch item's parameter values
+    ARGUMENT = 2  # a configuration value or option
+    SHAPE = 3  # an image size, batch size, tangent count or stride
+    ENVIRONMENT = 4  # HDAO_NUM_THREADS or HDAO_ISA
+    NO_MEMORY = 5
+    INTERNAL = 6
+
+
+#: The typed error of each status, by value.
+STATUS_ERRORS: dict[int, type[HDAOError]] = {
+    Status.PARAMS: ParameterError, Status.ARGUMENT: ParameterError, Status.SHAPE: ShapeError,
+    Status.ENVIRONMENT: ParameterError, Status.NO_MEMORY: NativeError,
+    Status.INTERNAL: NativeError,
+}
+
+#: hdao_native.h's size bounds (checked there too): image sides, texels, gathers, tangents.
+MAX_SIDE = 1 << 24
+MAX_TEXELS = 1 << 34
+MAX_GATHERS = 1 << 16
+MAX_TANGENTS = 1 << 20
 
 
 _P = ctypes.c_void_p
@@ -82,6 +109,8 @@ def _prototypes(lib: ctypes.CDLL) -> None:
     lib.hdao_isa.argtypes = []
     lib.hdao_default_threads.restype = _I32
     lib.hdao_default_threads.argtypes = []
+    lib.hdao_check_environment.restype = _I32
+    lib.hdao_check_environment.argtypes = []
     for t in ("f32", "f64"):
         f = getattr(lib, f"hdao_forward_{t}")
         f.restype, f.argtypes = _I32, [cfg, _I64, Strides, _P, _P, _P, _P, _P]
@@ -104,9 +133,12 @@ _state: dict[str, Any] = {}
 
 
 def load() -> ctypes.CDLL:
-    """The library (loaded once); raises NativeError saying why when it cannot be loaded."""
+    """The library (loaded once); raises NativeError saying why when it cannot be loaded, and
+    ParameterError when HDAO_NUM_THREADS or HDAO_ISA holds an invalid value."""
     if "lib" in _state:
-        return _state["lib"]
+        lib = _state["lib"]
+        check(lib, lib.hdao_check_environment())
+        return lib
     if "why" in _state:
         raise NativeError(_state["why"])
     try:
@@ -120,10 +152,12 @@ def load() -> ctypes.CDLL:
         _state["why"] = f"{type(exc).__name__}: {exc}"
         raise NativeError(_state["why"]) from exc
     _state["lib"] = lib
+    check(lib, lib.hdao_check_environment())
     return lib
 
 
 def available() -> bool:
+    """Whether the library loaded (a bad HDAO_NUM_THREADS or HDAO_ISA still raises)."""
     try:
         load()
     except NativeError:
@@ -171,13 +205,32 @@ class NativeConfig:
 def config(rec: Recipe, h: int, w: int, *, normals: bool = False, mask: bool = False,
            soft: bool = False, n_threads: int = 0) -> NativeConfig:
     """The native call's configuration for an (h, w) image, the recipe and the effects."""
-    if h < 1 or w < 1:
-        raise ShapeError(f"h, w: expected an image of at least 1x1 texels, got ({h}, {w})")
-    offsets = np.ascontiguousarray(rec.gathers, dtype=np.int32).reshape(-1, 2)
+    check_image_size(h, w)
+    offsets = gather_offsets(rec)
     weights = np.ascontiguousarray(rec.weights, dtype=np.float64).reshape(-1, 4)
     s = make_config(h, w, offsets.shape[0], offsets.ctypes.data, weights.ctypes.data, rec.total,
                     normals=normals, mask=mask, soft=soft, n_threads=n_threads)
     return NativeConfig(s, h, w, normals, mask, soft, (offsets, weights))
+
+
+def check_image_size(h: int, w: int) -> None:
+    """ShapeError unless an (h, w) image is within the native kernel's size bounds."""
+    if not (1 <= h <= MAX_SIDE and 1 <= w <= MAX_SIDE and h * w <= MAX_TEXELS):
+        raise ShapeError(f"h, w: expected an image of 1..{MAX_SIDE} texels per side and at most "
+                         f"{MAX_TEXELS} in all, got ({h}, {w})")
+
+
+_INT32 = np.iinfo(np.int32)
+
+
+def gather_offsets(rec: Recipe) -> np.ndarray:
+    """The recipe's gather offsets as the kernel's (G, 2) int32 (ParameterError naming the
+    kernel scale when they do not fit)."""
+    g = np.asarray(rec.gathers, dtype=np.int64).reshape(-1, 2)
+    if g.size and (g.min() < _INT32.min or g.max() > _INT32.max):
+        raise ParameterError(f"kernel_scale: {rec.kernel_scale} gives gather offsets beyond "
+                             "32 bits")
+    return np.ascontiguousarray(g, dtype=np.int32)
 
 
 def make_config(h: int, w: int, n_gathers: int, offsets: int, weights: int, total: float, *,
@@ -185,6 +238,7 @@ def make_config(h: int, w: int, n_gathers: int, offsets: int, weights: int, tota
     """The hdao_config struct for a recipe at the addresses `offsets` ((G, 2) int32) and
     `weights` ((G, 4) float64), which the caller keeps alive; the tables the core shares
     (lanes, normal pairs, soft-test floors) filled in here, once for every binding."""
+    check_image_size(h, w)
     return Config(
         h=h, w=w, n_gathers=n_gathers, offsets=offsets, weights=weights,
         lanes=_LANES.ctypes.data, normal_pairs=_PAIRS.ctypes.data,
@@ -235,13 +289,15 @@ def _ptr(a) -> int | None:
     return None if a is None else a.ctypes.data
 
 
-def _check(lib, rc: int) -> None:
-    if rc == 0:
+def check(lib, rc: int) -> None:
+    """Raises the typed error of a native call's status (by value), with its message."""
+    if rc == Status.OK:
         return
     msg = lib.hdao_last_error().decode()
-    if msg.startswith("out of memory") or msg.startswith("internal"):
-        raise NativeError(f"native kernel: {msg}")
-    raise ParameterError(f"native kernel: {msg}")
+    raise STATUS_ERRORS.get(rc, NativeError)(f"native kernel: {msg}")
+
+
+_check = check  # the bindings' name for it
 
 
 def _operands(cfg: NativeConfig, z, params, normals, mask):
@@ -281,10 +337,10 @@ def forward(cfg: NativeConfig, z, params, normals=None, mask=None, residual: boo
     ao = np.empty((b, cfg.h, cfg.w), dtype=dt)
     if residual:
         res = np.empty((b, 2, cfg.h, cfg.w), dtype=dt)
-        _check(lib, getattr(lib, f"hdao_forward_res_{_suffix(dt)}")(
+        check(lib, getattr(lib, f"hdao_forward_res_{_suffix(dt)}")(
             cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(ao), _ptr(res)))
         return ao, res
-    _check(lib, getattr(lib, f"hdao_forward_{_suffix(dt)}")(
+    check(lib, getattr(lib, f"hdao_forward_{_suffix(dt)}")(
         cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(ao)))
     return ao
 
@@ -309,7 +365,7 @@ def jvp(cfg: NativeConfig, z, params, t_z=None, t_normals=None, t_params=None, n
     tp, stp = _batched("t_params", t_params, (k, NPARAM), dt, b)
     ao = np.empty((b, h, w), dtype=dt)
     t_ao = np.empty((b, k, h, w), dtype=dt)
-    _check(lib, getattr(lib, f"hdao_jvp_{_suffix(dt)}")(
+    check(lib, getattr(lib, f"hdao_jvp_{_suffix(dt)}")(
         cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), k, Strides(stz, stn, 0, stp),
         _ptr(tz), _ptr(tn), _ptr(tp), _ptr(ao), _ptr(t_ao)))
     return ao, t_ao
@@ -335,11 +391,11 @@ def vjp(cfg: NativeConfig, z, params, g, normals=None, mask=None, need_z: bool =
             raise ShapeError(f"res: expected {np.dtype(dt).name} (B, 2, H, W) = {(b, 2, h, w)}, "
                              f"got {res.dtype} {res.shape}")
         res = np.ascontiguousarray(res)
-        _check(lib, getattr(lib, f"hdao_vjp_res_{_suffix(dt)}")(
+        check(lib, getattr(lib, f"hdao_vjp_res_{_suffix(dt)}")(
             cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(res), _ptr(g), _ptr(gz),
             _ptr(gn), _ptr(gp)))
         return gz, gn, gp
-    _check(lib, getattr(lib, f"hdao_vjp_{_suffix(dt)}")(
+    check(lib, getattr(lib, f"hdao_vjp_{_suffix(dt)}")(
         cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(g), _ptr(gz), _ptr(gn),
         _ptr(gp)))
     return gz, gn, gp

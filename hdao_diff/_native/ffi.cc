@@ -68,9 +68,12 @@ ffi::Error Setup(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   auto zd = z.dimensions();
   if (zd.size() < 2) return ffi::Error::InvalidArgument("hdao ffi: z must be (B?, H, W)");
   const int64_t h = zd[zd.size() - 2], w = zd[zd.size() - 1];
+  if (h < 1 || w < 1 || h > HDAO_MAX_SIDE || w > HDAO_MAX_SIDE || h * w > HDAO_MAX_TEXELS)
+    return ffi::Error::InvalidArgument("hdao ffi: z's image size is outside the kernel's bounds");
   auto od = offsets.dimensions();
   auto wd = weights.dimensions();
-  if (od.size() != 2 || od[1] != 2 || wd.size() != 2 || wd[0] != od[0] || wd[1] != 4)
+  if (od.size() != 2 || od[1] != 2 || wd.size() != 2 || wd[0] != od[0] || wd[1] != 4 ||
+      od[0] > HDAO_MAX_GATHERS)
     return ffi::Error::InvalidArgument("hdao ffi: offsets must be (G, 2), weights (G, 4)");
   auto norm = Get<double>(attrs, "norm");
   auto accept_floor = Get<double>(attrs, "accept_floor");
@@ -139,9 +142,18 @@ int64_t BatchOf(ffi::AnyBuffer::Dimensions dims, size_t rank) {
   return dims.size() == rank + 1 ? dims[0] : 1;
 }
 
+// The kernel's hdao_status, by value, as an XLA FFI error.
 ffi::Error Status(int32_t rc) {
-  if (rc == 0) return ffi::Error::Success();
-  return ffi::Error::Internal(std::string("hdao native kernel: ") + hdao_last_error());
+  if (rc == HDAO_OK) return ffi::Error::Success();
+  const std::string msg = std::string("hdao native kernel: ") + hdao_last_error();
+  switch (rc) {
+    case HDAO_ERR_PARAMS:
+    case HDAO_ERR_ARGUMENT:
+    case HDAO_ERR_SHAPE:
+    case HDAO_ERR_ENVIRONMENT: return ffi::Error::InvalidArgument(msg);
+    case HDAO_ERR_NO_MEMORY: return ffi::Error(ffi::ErrorCode::kResourceExhausted, msg);
+    default: return ffi::Error::Internal(msg);
+  }
 }
 
 template <typename P>
@@ -149,18 +161,16 @@ P* Off(P* p, int64_t n) {
   return p ? p + n : nullptr;
 }
 
-bool ParamsError() { return std::strncmp(hdao_last_error(), "params:", 7) == 0; }
-
 // run(b0, nb) calls the kernel on items [b0, b0 + nb); outs are (pointer, elements per item).
 // On a parameter error, items are run one by one and those the kernel rejects become NaN.
 template <typename F, typename Run>
 ffi::Error Tolerant(int64_t batch, Run run, std::initializer_list<std::pair<F*, int64_t>> outs) {
   int32_t rc = run(0, batch);
-  if (rc == 0 || !ParamsError()) return Status(rc);
+  if (rc != HDAO_ERR_PARAMS) return Status(rc);
   for (int64_t b = 0; b < batch; ++b) {
     rc = run(b, 1);
-    if (rc == 0) continue;
-    if (!ParamsError()) return Status(rc);
+    if (rc == HDAO_OK) continue;
+    if (rc != HDAO_ERR_PARAMS) return Status(rc);
     for (const auto& [p, n] : outs)
       if (p) std::fill(p + b * n, p + (b + 1) * n, std::numeric_limits<F>::quiet_NaN());
   }
@@ -225,6 +235,8 @@ ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   if (td.size() < 3) return ffi::Error::InvalidArgument("hdao ffi: t_ao must be (B?, K, H, W)");
   const int64_t batch = BatchOf(td, 3);
   const int64_t kk = td[td.size() - 3];
+  if (kk > HDAO_MAX_TANGENTS)
+    return ffi::Error::InvalidArgument("hdao ffi: more tangents than the kernel's bound");
   if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
       e.failure())
     return e;

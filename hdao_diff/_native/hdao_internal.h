@@ -12,10 +12,15 @@ namespace hdao {
 // Returns when every task is done. Each participating thread runs with denormals flushed
 // (FTZ/DAZ) and gets its previous floating-point state back afterwards.
 using TaskFn = void (*)(void* ctx, int64_t task, int slot);
+// Threads that start no thread run on fewer (the caller at least), with the same results.
 void parallel_for(int n_threads, int64_t n_tasks, TaskFn fn, void* ctx);
+constexpr int kMaxThreads = 4096;
+// HDAO_NUM_THREADS: its value, 0 when unset, -1 when invalid (*why: the message, if why).
+int env_threads(const char** why);
+// HDAO_NUM_THREADS when valid, else the machine's cores (at most kMaxThreads).
 int default_threads();
 
-// Kernel status codes (0 ok); api.cc turns them into messages.
+// The kernel copies' status codes (0 ok); api.cc turns them into messages and hdao_status.
 enum Status : int32_t {
   kOk = 0,
   kNoMemory = 1,

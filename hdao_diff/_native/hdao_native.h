@@ -9,11 +9,12 @@
 // Parameters per batch item: HDAO_NPARAM values in this order (the Python PARAM_NAMES order,
 // then the temperature, ignored in hard mode).
 //
-// Additions to the first version: hdao_forward_res / hdao_vjp_res (the forward saves a
-// residual the VJP reuses instead of recomputing the forward: reverse mode at about a third
-// less); hdao_exp_f32/_f64 (the kernel's exp, for tests and for the benchmark's bound). Derivatives follow autodiff of _kernel.py: in hard mode the valley tests
+// hdao_forward_res / hdao_vjp_res: the forward also saves a residual that the VJP reuses instead
+// of recomputing the forward. hdao_exp_f32/_f64: the kernel's exp, for tests and for the
+// benchmark's bound. Derivatives follow autodiff of _kernel.py: in hard mode the valley tests
 // have none, but intensity and (with normals) the normals through the gate's |dot| terms do.
-// Errors: every entry point returns nonzero with hdao_last_error() set, never a silent NaN.
+// Errors: every entry point returns a nonzero hdao_status with hdao_last_error() set, never a
+// silent NaN.
 #pragma once
 #include <stdint.h>
 
@@ -46,10 +47,36 @@ typedef struct {
   int64_t z, normals, mask, params;
 } hdao_strides;
 
-// Status: 0 ok; nonzero an error whose message hdao_last_error() returns (thread-local).
+// Every entry point returns an hdao_status (as int32_t): HDAO_OK, or the kind of the error, whose
+// message (human text naming the argument) hdao_last_error() returns (thread-local). Bindings
+// map the kind to their typed errors by value, never by parsing the message.
+typedef enum {
+  HDAO_OK = 0,
+  HDAO_ERR_PARAMS = 1,       // a batch item's parameter values (reject <= 0, non-finite, T <= 0)
+  HDAO_ERR_ARGUMENT = 2,     // a configuration value or option out of its range
+  HDAO_ERR_SHAPE = 3,        // an image size, batch size, tangent count or stride out of range
+  HDAO_ERR_ENVIRONMENT = 4,  // HDAO_NUM_THREADS or HDAO_ISA holds an invalid value
+  HDAO_ERR_NO_MEMORY = 5,    // the kernel's work planes could not be allocated
+  HDAO_ERR_INTERNAL = 6,     // a NULL pointer where an array is required, or a bug
+} hdao_status;
+
+// Size bounds, so that no index, offset or size in the kernel can overflow: image sides and
+// their product, the gathers of a recipe, tangents per call, and batch * texels * channels *
+// tangents (the largest element offset a call computes). Gather offsets may be any int32: the
+// kernel clamps them to the image, where every farther read lands on the same border texel.
+#define HDAO_MAX_SIDE (1 << 24)
+#define HDAO_MAX_TEXELS (INT64_C(1) << 34)
+#define HDAO_MAX_GATHERS (1 << 16)
+#define HDAO_MAX_TANGENTS (1 << 20)
+#define HDAO_MAX_ELEMENTS (INT64_C(1) << 60)
+
 const char* hdao_last_error(void);
+// Validates HDAO_NUM_THREADS (a positive integer, when set) and HDAO_ISA (one of "baseline",
+// "avx2", "avx512" that this CPU runs, when set): HDAO_OK or HDAO_ERR_ENVIRONMENT.
+int32_t hdao_check_environment(void);
 int32_t hdao_default_threads(void);
-// Which SIMD code path runs ("avx512", "avx2" or "baseline").
+// The threads a call with n_threads <= 0 runs on (0 when HDAO_NUM_THREADS is invalid).
+// Which SIMD code path runs ("avx512", "avx2" or "baseline"; "" when HDAO_ISA is invalid).
 const char* hdao_isa(void);
 
 // ao (B, H, W). normals / mask (uint8, nonzero = HDAO applies) may be NULL when absent.

@@ -255,6 +255,19 @@ template <class T> struct Call {
 constexpr int kParts = 8;
 enum { P_A, P_R, P_IA, P_IR, P_NS, P_I, P_AA, P_IANG };
 
+// A sample's offset along an axis of n texels, in 64 bits and clamped to +-n: every read at a
+// farther offset lands on the same border texel (and no B sample there is ever reflected), so
+// the results are those of the unclamped offset, and no index the kernel forms can overflow.
+HDAO_INLINE int sample_offset(int32_t gather, int32_t lane, int n) {
+  const int64_t d = (int64_t)gather + lane;
+  return d < -n ? -n : (d > n ? n : (int)d);
+}
+
+// Rows of the reflected passes' exponential buffers: a tile and the rows its B samples lie on.
+template <class T> int64_t exp_rows(const Call<T>& k) {
+  return mn<int64_t>((int64_t)k.tile + k.smp_reach, k.H);
+}
+
 template <class T> Rows<T> rows_of(const Call<T>& k, int slot) {
   T* b = k.scratch + (int64_t)slot * k.row_stride;
   const int64_t W = k.W;
@@ -263,7 +276,7 @@ template <class T> Rows<T> rows_of(const Call<T>& k, int slot) {
              &r.Sir, &r.Sns, &r.cAz, &r.cBz, &r.cAn, &r.cBn, &r.G, &r.Tk};
   for (int i = 0; i < kRowBufs + 1; ++i) *f[i] = b + i * W;
   T* t = b + (kRowBufs + k.tk_rows) * W;
-  const int64_t tw = (int64_t)k.tile * W, ew = (int64_t)(k.tile + k.smp_reach) * W;
+  const int64_t tw = (int64_t)k.tile * W, ew = exp_rows(k) * W;
   r.occT = t, t += tw;
   r.E1 = t, t += ew;
   r.E2 = t, t += ew;
@@ -877,8 +890,8 @@ template <class T> bool setup(Call<T>& k, Setup<T>& su, const hdao_config* c, in
   for (int g = 0; g < c->n_gathers; ++g)
     for (int l = 0; l < 4; ++l) {
       Sample& s = su.smp[g * 4 + l];
-      s.dx = c->offsets[2 * g] + c->lanes[2 * l];
-      s.dy = c->offsets[2 * g + 1] + c->lanes[2 * l + 1];
+      s.dx = sample_offset(c->offsets[2 * g], c->lanes[2 * l], k.W);
+      s.dy = sample_offset(c->offsets[2 * g + 1], c->lanes[2 * l + 1], k.H);
       s.w = c->weights[4 * g + l];
     }
   k.smp = su.smp;
@@ -893,7 +906,7 @@ template <class T> bool setup(Call<T>& k, Setup<T>& su, const hdao_config* c, in
   k.smp_reach = 0;
   for (int i = 0; i < k.n_smp; ++i) k.smp_reach = mx(k.smp_reach, mx(k.smp[i].dy, -k.smp[i].dy));
   k.row_stride = (int64_t)(kRowBufs + k.tk_rows) * k.W + (int64_t)k.tile * k.W * (8 + k.tk_rows) +
-                 2 * (int64_t)(k.tile + k.smp_reach) * k.W;
+                 2 * exp_rows(k) * k.W;
   su.scratch = malloc(sizeof(T) * (size_t)(k.row_stride * k.n_threads));
   su.part = (double*)calloc((size_t)(k.n_tiles * kParts), sizeof(double));
   if (!su.scratch || !su.part) return false;
@@ -908,7 +921,7 @@ int row_reach(const hdao_config* c) {
   int r = 0;
   for (int g = 0; g < c->n_gathers; ++g)
     for (int l = 0; l < 4; ++l) {
-      const int dy = c->offsets[2 * g + 1] + c->lanes[2 * l + 1];
+      const int dy = sample_offset(c->offsets[2 * g + 1], c->lanes[2 * l + 1], c->h);
       r = mx(r, dy < 0 ? -dy : dy);
     }
   if (c->has_normals)

@@ -1,14 +1,20 @@
 // The library's own thread pool: std::threads that run the kernel's row tiles. One pool per
 // process (rebuilt in a forked child), shared by concurrent callers; each call says how many
-// threads may work on it, the calling thread being one of them.
+// threads may work on it, the calling thread being one of them. A thread that cannot be started
+// (std::system_error) is not an error: the call runs on the threads the pool has, at worst on
+// the caller alone, with the same results (tiles never depend on the thread count).
+#include <errno.h>
 #include <pthread.h>
 #include <stdlib.h>
+#include <string.h>
 
 #include <algorithm>
 #include <atomic>
 #include <condition_variable>
 #include <deque>
 #include <mutex>
+#include <string>
+#include <system_error>
 #include <thread>
 #include <vector>
 
@@ -61,11 +67,15 @@ class Pool {
       return;
     }
     Job job;
-    job.fn = fn, job.ctx = ctx, job.n_tasks = n_tasks, job.max_helpers = helpers;
+    job.fn = fn, job.ctx = ctx, job.n_tasks = n_tasks;
     {
       std::lock_guard<std::mutex> lock(mu_);
-      grow(helpers);
-      jobs_.push_back(&job);
+      job.max_helpers = grow(helpers);
+      if (job.max_helpers > 0) jobs_.push_back(&job);
+    }
+    if (job.max_helpers == 0) {
+      run_tasks(&job, 0);
+      return;
     }
     cv_.notify_all();
     run_tasks(&job, 0);
@@ -77,11 +87,29 @@ class Pool {
   }
 
  private:
-  void grow(int n) {
+  // Starts workers up to n; returns how many there are (fewer when a start fails).
+  int grow(int n) {
     while ((int)threads_ < n) {
-      std::thread(&Pool::worker, this).detach();
+      try {
+        start_worker();
+      } catch (const std::system_error&) {
+        break;
+      }
       ++threads_;
     }
+    return std::min((int)threads_, n);
+  }
+
+  void start_worker() {
+    // Test-only: HDAO_TEST_FAIL_THREAD_START=N makes every start after the first N workers
+    // fail as an exhausted system would, so the fallback can be tested.
+    static const long fail_after = [] {
+      const char* s = getenv("HDAO_TEST_FAIL_THREAD_START");
+      return s && *s ? strtol(s, nullptr, 10) : -1L;
+    }();
+    if (fail_after >= 0 && (long)threads_ >= fail_after)
+      throw std::system_error(EAGAIN, std::generic_category(), "thread start (test injection)");
+    std::thread(&Pool::worker, this).detach();
   }
 
   void worker() {
@@ -126,13 +154,28 @@ void parallel_for(int n_threads, int64_t n_tasks, TaskFn fn, void* ctx) {
   pool().run(std::max(1, n_threads), n_tasks, fn, ctx);
 }
 
-int default_threads() {
-  if (const char* s = getenv("HDAO_NUM_THREADS")) {
-    const int n = atoi(s);
-    if (n > 0) return n;
+int env_threads(const char** why) {
+  thread_local std::string message;
+  const char* s = getenv("HDAO_NUM_THREADS");
+  if (!s || !*s) return 0;
+  char* end = nullptr;
+  errno = 0;
+  const long n = strtol(s, &end, 10);
+  while (end && (*end == ' ' || *end == '\t' || *end == '\n')) ++end;
+  if (errno || end == s || *end || n < 1 || n > kMaxThreads) {
+    message = "HDAO_NUM_THREADS: expected a whole number of threads in 1.." +
+              std::to_string(kMaxThreads) + ", got '" + s + "'";
+    if (why) *why = message.c_str();
+    return -1;
   }
+  return (int)n;
+}
+
+int default_threads() {
+  const int e = env_threads(nullptr);
+  if (e > 0) return e;
   const unsigned n = std::thread::hardware_concurrency();
-  return n > 0 ? (int)n : 1;
+  return n > 0 ? (int)std::min<unsigned>(n, kMaxThreads) : 1;
 }
 
 }  // namespace hdao
