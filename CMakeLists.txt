@@ -1,8 +1,9 @@
 # Builds hdao_diff/_native/_lib (a Python extension module, loaded through ctypes): the native
 # HDAO kernel. scikit-build-core runs this during `pip install` (editable installs included).
 #
-# - Every hdao_diff/_native/*.cc is compiled. kernel.cc is compiled once per instruction set
-#   (baseline x86-64, AVX2+FMA, AVX-512) into its own namespace; api.cc picks one at run time.
+# - Every hdao_diff/_native/*.cc is compiled. The kernel (kernel_*.cc) is compiled once per
+#   instruction set (baseline x86-64, AVX2+FMA, AVX-512) into its own namespace; api.cc picks
+#   one at run time.
 #   Never -march=native; no -ffast-math; -ffp-contract=off, so every copy gives the same bits.
 # - ffi.cc (the XLA FFI handlers of the JAX binding) needs the XLA FFI headers that jaxlib ships
 #   (<jaxlib>/include). jaxlib is a build requirement (pyproject.toml), so the ordinary install
@@ -22,7 +23,8 @@ find_package(Python REQUIRED COMPONENTS Interpreter Development.Module)
 
 set(NATIVE_DIR ${CMAKE_CURRENT_SOURCE_DIR}/hdao_diff/_native)
 file(GLOB NATIVE_SOURCES CONFIGURE_DEPENDS ${NATIVE_DIR}/*.cc)
-list(REMOVE_ITEM NATIVE_SOURCES ${NATIVE_DIR}/kernel.cc ${NATIVE_DIR}/ffi.cc)
+file(GLOB KERNEL_SOURCES CONFIGURE_DEPENDS ${NATIVE_DIR}/kernel_*.cc)
+list(REMOVE_ITEM NATIVE_SOURCES ${KERNEL_SOURCES} ${NATIVE_DIR}/ffi.cc)
 
 # Value-preserving flags only: errno and FP traps are never used by the kernel.
 set(HDAO_FLAGS -O3 -ffp-contract=off -fno-math-errno -fno-trapping-math)
@@ -42,7 +44,7 @@ else()
 endif()
 
 foreach(isa ${HDAO_ISAS})
-  add_library(hdao_kernel_${isa} OBJECT ${NATIVE_DIR}/kernel.cc)
+  add_library(hdao_kernel_${isa} OBJECT ${KERNEL_SOURCES})
   target_compile_definitions(hdao_kernel_${isa} PRIVATE HDAO_ISA_NS=${isa})
   target_compile_options(hdao_kernel_${isa} PRIVATE ${HDAO_FLAGS} ${HDAO_ISA_FLAGS_${isa}})
   list(APPEND HDAO_ISA_OBJECTS $<TARGET_OBJECTS:hdao_kernel_${isa}>)

@@ -55,8 +55,30 @@ test: setup
 test-fast: setup
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -q -m "not slow"
 
-lint: setup
+# C++ style: clang-format pinned to major 14 (Debian 12's clang-format-14; other majors format
+# differently), installed from apt when missing; the style is .clang-format.
+CLANG_FORMAT ?= clang-format-14
+CXX_SRC := $(wildcard hdao_diff/_native/*.cc hdao_diff/_native/*.h)
+
+.PHONY: clang-format format
+clang-format:
+	@if ! command -v $(CLANG_FORMAT) >/dev/null 2>&1; then \
+	  if command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing clang-format 14 for the C++ style check"; \
+	    apt-get update -q && apt-get install -y -q clang-format-14; \
+	  else echo "error: $(CLANG_FORMAT) missing and no apt-get; install clang-format 14" >&2; exit 1; fi; \
+	fi
+	@$(CLANG_FORMAT) --version | grep -q "version 14\." || \
+	  { echo "error: $(CLANG_FORMAT) is not clang-format 14: $$($(CLANG_FORMAT) --version)" >&2; exit 1; }
+
+lint: setup clang-format
 	$(BIN)/ruff check .
+	$(CLANG_FORMAT) --dry-run --Werror $(CXX_SRC)
+# DUPLICATE-CODE CHECK: its command goes here, as one more recipe line of `lint`.
+
+# Rewrites the C++ sources in the committed style.
+format: clang-format
+	$(CLANG_FORMAT) -i $(CXX_SRC)
 
 study: setup
 	$(BIN)/python -m benchmarks.study $(ARGS)

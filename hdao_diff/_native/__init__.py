@@ -25,6 +25,7 @@ from __future__ import annotations
 import ctypes
 import enum
 import importlib.util
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -39,6 +40,8 @@ from .._pattern import LANES, NORMAL_PAIRS, Recipe
 PARAM_ORDER: tuple[str, ...] = (*PARAM_NAMES, "temperature")
 NPARAM = len(PARAM_ORDER)
 MODULE = "hdao_diff._native._lib"
+#: Test-only: the path of a library built elsewhere to load instead (`make sanitize`'s).
+LIB_ENV = "HDAO_NATIVE_LIB"
 
 
 class NativeError(HDAOError, RuntimeError):
@@ -111,6 +114,8 @@ def _prototypes(lib: ctypes.CDLL) -> None:
     lib.hdao_default_threads.argtypes = []
     lib.hdao_check_environment.restype = _I32
     lib.hdao_check_environment.argtypes = []
+    lib.hdao_kernel_constants.restype = _I32
+    lib.hdao_kernel_constants.argtypes = [_I32, _P, _I32]
     for t in ("f32", "f64"):
         f = getattr(lib, f"hdao_forward_{t}")
         f.restype, f.argtypes = _I32, [cfg, _I64, Strides, _P, _P, _P, _P, _P]
@@ -142,11 +147,14 @@ def load() -> ctypes.CDLL:
     if "why" in _state:
         raise NativeError(_state["why"])
     try:
-        spec = importlib.util.find_spec(MODULE)
-        if spec is None or not spec.origin:
-            raise NativeError(f"{MODULE} is not built (install the package with `pip install -e "
-                              ".` or `make setup` to compile it)")
-        lib = ctypes.CDLL(spec.origin)
+        path = os.environ.get(LIB_ENV)
+        if not path:
+            spec = importlib.util.find_spec(MODULE)
+            if spec is None or not spec.origin:
+                raise NativeError(f"{MODULE} is not built (install the package with `pip "
+                                  "install -e .` or `make setup` to compile it)")
+            path = spec.origin
+        lib = ctypes.CDLL(path)
         _prototypes(lib)
     except (OSError, AttributeError, ImportError, NativeError) as exc:
         _state["why"] = f"{type(exc).__name__}: {exc}"
@@ -399,6 +407,19 @@ def vjp(cfg: NativeConfig, z, params, g, normals=None, mask=None, need_z: bool =
         cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(g), _ptr(gz), _ptr(gn),
         _ptr(gp)))
     return gz, gn, gp
+
+
+KERNEL_CONSTANTS = ("cut", "lim", "sigmoid_arg", "reflect_arg", "reflect_margin", "reflect_cap",
+                    "sky")
+
+
+def kernel_constants(dtype) -> dict[str, float]:
+    """The kernel's constants for a compute dtype (hdao_kernel_constants), by name."""
+    out = np.zeros(len(KERNEL_CONSTANTS))
+    n = load().hdao_kernel_constants(np.dtype(dtype).itemsize, out.ctypes.data, out.size)
+    if n != len(KERNEL_CONSTANTS):
+        raise NativeError(f"hdao_kernel_constants: expected {len(KERNEL_CONSTANTS)}, got {n}")
+    return dict(zip(KERNEL_CONSTANTS, out.tolist(), strict=True))
 
 
 def exp(x: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@
 #include <string>
 
 #include "hdao_internal.h"
+#include "kernel_constants.h"
 
 namespace {
 
@@ -146,7 +147,9 @@ int32_t status(int32_t st) {
     case hdao::kBadReject:
       return fail(HDAO_ERR_PARAMS, "params: reject radius must be finite and > 0");
     case hdao::kBadTemperature:
-      return fail(HDAO_ERR_PARAMS, "params: soft mode needs a finite temperature > 0");
+      return fail(HDAO_ERR_PARAMS,
+                  "params: soft mode needs a finite temperature > 0, large enough that "
+                  "1 / (temperature * radius) is finite");
     case hdao::kBadParam: return fail(HDAO_ERR_PARAMS, "params: expected finite values");
     default: return fail(HDAO_ERR_INTERNAL, "internal error " + str(st));
   }
@@ -155,8 +158,8 @@ int32_t status(int32_t st) {
 int32_t check_jvp(const hdao_config* c, int64_t batch, int32_t k, const hdao_strides& ts,
                   const void* t_params, const void* t_ao) {
   if (k < 0 || k > HDAO_MAX_TANGENTS)
-    return fail(HDAO_ERR_SHAPE, "k: expected 0.." + str(HDAO_MAX_TANGENTS) + " tangents, got " +
-                                    str(k));
+    return fail(HDAO_ERR_SHAPE,
+                "k: expected 0.." + str(HDAO_MAX_TANGENTS) + " tangents, got " + str(k));
   if (ts.z < 0 || ts.normals < 0 || ts.params < 0)
     return fail(HDAO_ERR_SHAPE, "tangent strides: expected batch strides >= 0");
   if (int32_t e = check_elements("tangents", batch, 3 * int64_t{c->h} * c->w * k)) return e;
@@ -171,29 +174,16 @@ int32_t need(const void* p, const char* what) {
 }
 
 // The f32/f64 entry points, written once: each checks its arguments and runs the copy's kernel.
-template <class T> struct Entry;
-template <> struct Entry<float> {
-  static constexpr auto forward = &hdao::Kernels::forward_f32;
-  static constexpr auto jvp = &hdao::Kernels::jvp_f32;
-  static constexpr auto vjp = &hdao::Kernels::vjp_f32;
-};
-template <> struct Entry<double> {
-  static constexpr auto forward = &hdao::Kernels::forward_f64;
-  static constexpr auto jvp = &hdao::Kernels::jvp_f64;
-  static constexpr auto vjp = &hdao::Kernels::vjp_f64;
-};
-
 template <class T>
-int32_t forward(const hdao_config* c, int64_t batch, hdao_strides s, const T* z,
-                const T* normals, const uint8_t* mask, const T* params, T* ao, T* res,
-                bool want_res) {
+int32_t forward(const hdao_config* c, int64_t batch, hdao_strides s, const T* z, const T* normals,
+                const uint8_t* mask, const T* params, T* ao, T* res, bool want_res) {
   if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
   if (int32_t e = need(ao, "ao")) return e;
   if (want_res)
     if (int32_t e = need(res, "res")) return e;
   if (batch == 0) return HDAO_OK;
-  return status((kernels().*Entry<T>::forward)(c, threads(c), batch, s, z, normals, mask,
-                                               params, ao, res));
+  return status(
+      kernels().of<T>().forward(c, threads(c), batch, s, z, normals, mask, params, ao, res));
 }
 
 template <class T>
@@ -203,8 +193,8 @@ int32_t jvp(const hdao_config* c, int64_t batch, hdao_strides s, const T* z, con
   if (int32_t e = check(c, batch, s, z, normals, mask, params)) return e;
   if (int32_t e = check_jvp(c, batch, k, ts, t_params, t_ao)) return e;
   if (batch == 0) return HDAO_OK;
-  return status((kernels().*Entry<T>::jvp)(c, threads(c), batch, s, z, normals, mask, params, k,
-                                           ts, t_z, t_normals, t_params, ao, t_ao));
+  return status(kernels().of<T>().jvp(c, threads(c), batch, s, z, normals, mask, params, k, ts, t_z,
+                                      t_normals, t_params, ao, t_ao));
 }
 
 template <class T>
@@ -216,8 +206,22 @@ int32_t vjp(const hdao_config* c, int64_t batch, hdao_strides s, const T* z, con
   if (want_res)
     if (int32_t e = need(res, "res")) return e;
   if (batch == 0) return HDAO_OK;
-  return status((kernels().*Entry<T>::vjp)(c, threads(c), batch, s, z, normals, mask, params,
-                                           res, g, g_z, g_normals, g_params));
+  return status(kernels().of<T>().vjp(c, threads(c), batch, s, z, normals, mask, params, res, g,
+                                      g_z, g_normals, g_params));
+}
+
+template <class T> int32_t constants(double* out, int32_t n) {
+  using K = hdao::Constants<T>;
+  const double v[] = {K::cut,
+                      K::lim,
+                      (double)K::sigmoid_arg,
+                      (double)K::reflect_arg,
+                      (double)K::reflect_margin,
+                      (double)K::reflect_cap,
+                      (double)K::sky};
+  const int32_t count = (int32_t)(sizeof(v) / sizeof(v[0]));
+  for (int32_t i = 0; i < n && i < count; ++i) out[i] = v[i];
+  return count;
 }
 
 }  // namespace
@@ -241,14 +245,14 @@ int32_t hdao_forward_f64(const hdao_config* c, int64_t batch, hdao_strides s, co
                          double* ao) {
   return forward<double>(c, batch, s, z, normals, mask, params, ao, nullptr, false);
 }
-int32_t hdao_forward_res_f32(const hdao_config* c, int64_t batch, hdao_strides s,
-                             const float* z, const float* normals, const uint8_t* mask,
-                             const float* params, float* ao, float* res) {
+int32_t hdao_forward_res_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
+                             const float* normals, const uint8_t* mask, const float* params,
+                             float* ao, float* res) {
   return forward<float>(c, batch, s, z, normals, mask, params, ao, res, true);
 }
-int32_t hdao_forward_res_f64(const hdao_config* c, int64_t batch, hdao_strides s,
-                             const double* z, const double* normals, const uint8_t* mask,
-                             const double* params, double* ao, double* res) {
+int32_t hdao_forward_res_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
+                             const double* normals, const uint8_t* mask, const double* params,
+                             double* ao, double* res) {
   return forward<double>(c, batch, s, z, normals, mask, params, ao, res, true);
 }
 
@@ -260,16 +264,16 @@ int32_t hdao_jvp_f32(const hdao_config* c, int64_t batch, hdao_strides s, const 
                     t_ao);
 }
 int32_t hdao_jvp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
-                     const double* normals, const uint8_t* mask, const double* params,
-                     int32_t k, hdao_strides ts, const double* t_z, const double* t_normals,
+                     const double* normals, const uint8_t* mask, const double* params, int32_t k,
+                     hdao_strides ts, const double* t_z, const double* t_normals,
                      const double* t_params, double* ao, double* t_ao) {
   return jvp<double>(c, batch, s, z, normals, mask, params, k, ts, t_z, t_normals, t_params, ao,
                      t_ao);
 }
 
 int32_t hdao_vjp_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
-                     const float* normals, const uint8_t* mask, const float* params,
-                     const float* g, float* g_z, float* g_normals, float* g_params) {
+                     const float* normals, const uint8_t* mask, const float* params, const float* g,
+                     float* g_z, float* g_normals, float* g_params) {
   return vjp<float>(c, batch, s, z, normals, mask, params, nullptr, g, g_z, g_normals, g_params,
                     false);
 }
@@ -283,22 +287,26 @@ int32_t hdao_vjp_res_f32(const hdao_config* c, int64_t batch, hdao_strides s, co
                          const float* normals, const uint8_t* mask, const float* params,
                          const float* res, const float* g, float* g_z, float* g_normals,
                          float* g_params) {
-  return vjp<float>(c, batch, s, z, normals, mask, params, res, g, g_z, g_normals, g_params,
-                    true);
+  return vjp<float>(c, batch, s, z, normals, mask, params, res, g, g_z, g_normals, g_params, true);
 }
 int32_t hdao_vjp_res_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
                          const double* normals, const uint8_t* mask, const double* params,
                          const double* res, const double* g, double* g_z, double* g_normals,
                          double* g_params) {
-  return vjp<double>(c, batch, s, z, normals, mask, params, res, g, g_z, g_normals, g_params,
-                     true);
+  return vjp<double>(c, batch, s, z, normals, mask, params, res, g, g_z, g_normals, g_params, true);
+}
+
+int32_t hdao_kernel_constants(int32_t bytes, double* out, int32_t n) {
+  if (bytes == 4) return constants<float>(out, n);
+  if (bytes == 8) return constants<double>(out, n);
+  return 0;
 }
 
 void hdao_exp_f32(const float* x, float* y, int64_t n) {
-  if (choice().kernels) kernels().exp_f32(x, y, n);
+  if (choice().kernels) kernels().f32.exp(x, y, n);
 }
 void hdao_exp_f64(const double* x, double* y, int64_t n) {
-  if (choice().kernels) kernels().exp_f64(x, y, n);
+  if (choice().kernels) kernels().f64.exp(x, y, n);
 }
 
 }  // extern "C"

@@ -40,8 +40,7 @@ struct Call {
   std::vector<double> weights;  // the kernel takes float64 weights whatever the image dtype
 };
 
-template <typename T>
-ffi::ErrorOr<T> Get(const ffi::Dictionary& attrs, const char* name) {
+template <typename T> ffi::ErrorOr<T> Get(const ffi::Dictionary& attrs, const char* name) {
   return attrs.get<T>(name);
 }
 
@@ -156,10 +155,7 @@ ffi::Error Status(int32_t rc) {
   }
 }
 
-template <typename P>
-P* Off(P* p, int64_t n) {
-  return p ? p + n : nullptr;
-}
+template <typename P> P* Off(P* p, int64_t n) { return p ? p + n : nullptr; }
 
 // run(b0, nb) calls the kernel on items [b0, b0 + nb); outs are (pointer, elements per item).
 // On a parameter error, items are run one by one and those the kernel rejects become NaN.
@@ -177,8 +173,7 @@ ffi::Error Tolerant(int64_t batch, Run run, std::initializer_list<std::pair<F*, 
   return ffi::Error::Success();
 }
 
-template <ffi::DataType T>
-const ffi::NativeType<T>* Data(ffi::Buffer<T> b, bool present) {
+template <ffi::DataType T> const ffi::NativeType<T>* Data(ffi::Buffer<T> b, bool present) {
   return present ? b.typed_data() : nullptr;
 }
 
@@ -187,16 +182,13 @@ const uint8_t* MaskData(ffi::AnyBuffer m, bool present) {
 }
 
 // The C entry points by dtype.
-template <typename F>
-struct Kernel;
-template <>
-struct Kernel<float> {
+template <typename F> struct Kernel;
+template <> struct Kernel<float> {
   static constexpr auto forward = hdao_forward_f32;
   static constexpr auto jvp = hdao_jvp_f32;
   static constexpr auto vjp = hdao_vjp_f32;
 };
-template <>
-struct Kernel<double> {
+template <> struct Kernel<double> {
   static constexpr auto forward = hdao_forward_f64;
   static constexpr auto jvp = hdao_jvp_f64;
   static constexpr auto vjp = hdao_vjp_f64;
@@ -209,26 +201,25 @@ ffi::Error Forward(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask
   using F = ffi::NativeType<T>;
   Call k;
   const int64_t batch = BatchOf(ao->dimensions(), 2);
-  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
-      e.failure())
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k); e.failure())
     return e;
   const int64_t hw = int64_t{k.c.h} * k.c.w;
   const F* n = Data(normals, k.c.has_normals);
   const uint8_t* m = MaskData(mask, k.c.has_mask);
   F* out = ao->typed_data();
   auto run = [&](int64_t b0, int64_t nb) {
-    return Kernel<F>::forward(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z,
-                              Off(n, b0 * k.s.normals), Off(m, b0 * k.s.mask),
-                              params.typed_data() + b0 * k.s.params, out + b0 * hw);
+    return Kernel<F>::forward(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals),
+                              Off(m, b0 * k.s.mask), params.typed_data() + b0 * k.s.params,
+                              out + b0 * hw);
   };
   return Tolerant<F>(k.batch, run, {{out, hw}});
 }
 
 template <ffi::DataType T>
-ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
-               ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
-               ffi::Buffer<T> t_z, ffi::Buffer<T> t_normals, ffi::Buffer<T> t_params,
-               ffi::Result<ffi::Buffer<T>> t_ao, ffi::Dictionary attrs) {
+ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ffi::Buffer<T> params,
+               ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights, ffi::Buffer<T> t_z,
+               ffi::Buffer<T> t_normals, ffi::Buffer<T> t_params, ffi::Result<ffi::Buffer<T>> t_ao,
+               ffi::Dictionary attrs) {
   using F = ffi::NativeType<T>;
   Call k;
   auto td = t_ao->dimensions();  // (B?, K, H, W)
@@ -237,8 +228,7 @@ ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   const int64_t kk = td[td.size() - 3];
   if (kk > HDAO_MAX_TANGENTS)
     return ffi::Error::InvalidArgument("hdao ffi: more tangents than the kernel's bound");
-  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
-      e.failure())
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k); e.failure())
     return e;
   const int64_t hw = int64_t{k.c.h} * k.c.w;
   hdao_strides ts{};
@@ -254,8 +244,7 @@ ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
       return e;
   }
   if (has_tp) {
-    if (auto e = Stride("t_params", t_params.dimensions(), 2, batch, kk * HDAO_NPARAM,
-                        &ts.params);
+    if (auto e = Stride("t_params", t_params.dimensions(), 2, batch, kk * HDAO_NPARAM, &ts.params);
         e.failure())
       return e;
   }
@@ -268,28 +257,25 @@ ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   const F* tp = has_tp ? t_params.typed_data() : zero_tp.data();
   F* out = t_ao->typed_data();
   auto run = [&](int64_t b0, int64_t nb) {
-    return Kernel<F>::jvp(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals),
-                          Off(m, b0 * k.s.mask), params.typed_data() + b0 * k.s.params,
-                          static_cast<int32_t>(kk), ts, Off(tz, b0 * ts.z),
-                          Off(tn, b0 * ts.normals), tp + b0 * ts.params, nullptr,
-                          out + b0 * kk * hw);
+    return Kernel<F>::jvp(
+        &k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals), Off(m, b0 * k.s.mask),
+        params.typed_data() + b0 * k.s.params, static_cast<int32_t>(kk), ts, Off(tz, b0 * ts.z),
+        Off(tn, b0 * ts.normals), tp + b0 * ts.params, nullptr, out + b0 * kk * hw);
   };
   return Tolerant<F>(k.batch, run, {{out, kk * hw}});
 }
 
 template <ffi::DataType T>
-ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
-               ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
-               ffi::Buffer<T> g, ffi::Result<ffi::Buffer<T>> g_z,
-               ffi::Result<ffi::Buffer<T>> g_normals, ffi::Result<ffi::Buffer<T>> g_params,
-               ffi::Dictionary attrs) {
+ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ffi::Buffer<T> params,
+               ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights, ffi::Buffer<T> g,
+               ffi::Result<ffi::Buffer<T>> g_z, ffi::Result<ffi::Buffer<T>> g_normals,
+               ffi::Result<ffi::Buffer<T>> g_params, ffi::Dictionary attrs) {
   using F = ffi::NativeType<T>;
   Call k;
   auto gd = g.dimensions();
   if (gd.size() < 2) return ffi::Error::InvalidArgument("hdao ffi: g must be (B?, H, W)");
   const int64_t batch = BatchOf(gd, 2);
-  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
-      e.failure())
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k); e.failure())
     return e;
   auto need_z = Get<int32_t>(attrs, "need_z");
   auto need_n = Get<int32_t>(attrs, "need_normals");
@@ -312,13 +298,12 @@ ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   return Tolerant<F>(k.batch, run, {{gz, hw}, {gn, 3 * hw}, {gp, HDAO_NPARAM}});
 }
 
-template <ffi::DataType T>
-auto Inputs() {
+template <ffi::DataType T> auto Inputs() {
   return ffi::Ffi::Bind()
-      .Arg<ffi::Buffer<T>>()         // z
-      .template Arg<ffi::Buffer<T>>()  // normals
-      .template Arg<ffi::AnyBuffer>()  // mask
-      .template Arg<ffi::Buffer<T>>()  // params
+      .Arg<ffi::Buffer<T>>()                  // z
+      .template Arg<ffi::Buffer<T>>()         // normals
+      .template Arg<ffi::AnyBuffer>()         // mask
+      .template Arg<ffi::Buffer<T>>()         // params
       .template Arg<ffi::Buffer<ffi::S32>>()  // offsets
       .template Arg<ffi::Buffer<T>>();        // weights
 }
@@ -334,12 +319,20 @@ HDAO_EXPORT XLA_FFI_Error* hdao_ffi_vjp_f32(XLA_FFI_CallFrame*);
 HDAO_EXPORT XLA_FFI_Error* hdao_ffi_vjp_f64(XLA_FFI_CallFrame*);
 
 #define HDAO_FORWARD(T) Inputs<T>().Ret<ffi::Buffer<T>>().Attrs()
-#define HDAO_JVP(T)                                                                     \
-  Inputs<T>().Arg<ffi::Buffer<T>>().Arg<ffi::Buffer<T>>().Arg<ffi::Buffer<T>>().Ret< \
-      ffi::Buffer<T>>().Attrs()
-#define HDAO_VJP(T)                                                                     \
-  Inputs<T>().Arg<ffi::Buffer<T>>().Ret<ffi::Buffer<T>>().Ret<ffi::Buffer<T>>().Ret< \
-      ffi::Buffer<T>>().Attrs()
+#define HDAO_JVP(T)          \
+  Inputs<T>()                \
+      .Arg<ffi::Buffer<T>>() \
+      .Arg<ffi::Buffer<T>>() \
+      .Arg<ffi::Buffer<T>>() \
+      .Ret<ffi::Buffer<T>>() \
+      .Attrs()
+#define HDAO_VJP(T)          \
+  Inputs<T>()                \
+      .Arg<ffi::Buffer<T>>() \
+      .Ret<ffi::Buffer<T>>() \
+      .Ret<ffi::Buffer<T>>() \
+      .Ret<ffi::Buffer<T>>() \
+      .Attrs()
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_forward_f32, Forward<ffi::F32>, HDAO_FORWARD(ffi::F32));
 XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_forward_f64, Forward<ffi::F64>, HDAO_FORWARD(ffi::F64));

@@ -29,31 +29,43 @@ enum Status : int32_t {
   kBadParam = 4,        // a non-finite parameter
 };
 
-// One ISA's copy of the kernel. n_threads is already resolved (>= 1).
+// The parameter lists of the three modes for compute type T (hdao_native.h's, after the
+// config: n_threads already resolved (>= 1) and batch >= 1).
+#define HDAO_FORWARD_ARGS(T)                                                                  \
+  const hdao_config *c, int n_threads, int64_t batch, hdao_strides s, const T *z, const T *n, \
+      const uint8_t *m, const T *p, T *ao, T *res
+#define HDAO_JVP_ARGS(T)                                                                      \
+  const hdao_config *c, int n_threads, int64_t batch, hdao_strides s, const T *z, const T *n, \
+      const uint8_t *m, const T *p, int32_t K, hdao_strides ts, const T *t_z, const T *t_n,   \
+      const T *t_p, T *ao, T *t_ao
+#define HDAO_VJP_ARGS(T)                                                                      \
+  const hdao_config *c, int n_threads, int64_t batch, hdao_strides s, const T *z, const T *n, \
+      const uint8_t *m, const T *p, const T *res, const T *g, T *g_z, T *g_n, T *g_p
+
+// One ISA's copy of the kernel: its modes for one compute type, and for both.
+template <class T> struct Modes {
+  int32_t (*forward)(HDAO_FORWARD_ARGS(T));
+  int32_t (*jvp)(HDAO_JVP_ARGS(T));
+  int32_t (*vjp)(HDAO_VJP_ARGS(T));
+  void (*exp)(const T*, T*, int64_t);
+};
 struct Kernels {
   const char* name;
-  int32_t (*forward_f32)(const hdao_config*, int, int64_t, hdao_strides, const float*,
-                         const float*, const uint8_t*, const float*, float*, float*);
-  int32_t (*forward_f64)(const hdao_config*, int, int64_t, hdao_strides, const double*,
-                         const double*, const uint8_t*, const double*, double*, double*);
-  int32_t (*jvp_f32)(const hdao_config*, int, int64_t, hdao_strides, const float*, const float*,
-                     const uint8_t*, const float*, int32_t, hdao_strides, const float*,
-                     const float*, const float*, float*, float*);
-  int32_t (*jvp_f64)(const hdao_config*, int, int64_t, hdao_strides, const double*,
-                     const double*, const uint8_t*, const double*, int32_t, hdao_strides,
-                     const double*, const double*, const double*, double*, double*);
-  int32_t (*vjp_f32)(const hdao_config*, int, int64_t, hdao_strides, const float*, const float*,
-                     const uint8_t*, const float*, const float*, const float*, float*, float*,
-                     float*);
-  int32_t (*vjp_f64)(const hdao_config*, int, int64_t, hdao_strides, const double*,
-                     const double*, const uint8_t*, const double*, const double*,
-                     const double*, double*, double*, double*);
-  void (*exp_f32)(const float*, float*, int64_t);
-  void (*exp_f64)(const double*, double*, int64_t);
+  Modes<float> f32;
+  Modes<double> f64;
+  template <class T> const Modes<T>& of() const;
 };
+template <> inline const Modes<float>& Kernels::of<float>() const { return f32; }
+template <> inline const Modes<double>& Kernels::of<double>() const { return f64; }
 
-namespace baseline { extern const Kernels table; }
-namespace avx2 { extern const Kernels table; }
-namespace avx512 { extern const Kernels table; }
+namespace baseline {
+extern const Kernels table;
+}
+namespace avx2 {
+extern const Kernels table;
+}
+namespace avx512 {
+extern const Kernels table;
+}
 
 }  // namespace hdao

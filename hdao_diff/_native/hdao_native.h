@@ -22,8 +22,15 @@
 extern "C" {
 #endif
 
-enum { HDAO_REJECT = 0, HDAO_ACCEPT = 1, HDAO_INTENSITY = 2, HDAO_NORMAL_SCALE = 3,
-       HDAO_ACCEPT_ANGLE = 4, HDAO_TEMPERATURE = 5, HDAO_NPARAM = 6 };
+enum {
+  HDAO_REJECT = 0,
+  HDAO_ACCEPT = 1,
+  HDAO_INTENSITY = 2,
+  HDAO_NORMAL_SCALE = 3,
+  HDAO_ACCEPT_ANGLE = 4,
+  HDAO_TEMPERATURE = 5,
+  HDAO_NPARAM = 6
+};
 
 typedef struct {
   int32_t h, w;
@@ -81,8 +88,7 @@ const char* hdao_isa(void);
 
 // ao (B, H, W). normals / mask (uint8, nonzero = HDAO applies) may be NULL when absent.
 int32_t hdao_forward_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
-                         const float* normals, const uint8_t* mask, const float* params,
-                         float* ao);
+                         const float* normals, const uint8_t* mask, const float* params, float* ao);
 int32_t hdao_forward_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
                          const double* normals, const uint8_t* mask, const double* params,
                          double* ao);
@@ -104,8 +110,8 @@ int32_t hdao_jvp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const 
 // g_params (B, HDAO_NPARAM) (temperature entry 0); any output pointer may be NULL (not needed).
 // Recomputes per pixel; bit-identical at any thread count.
 int32_t hdao_vjp_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
-                     const float* normals, const uint8_t* mask, const float* params,
-                     const float* g, float* g_z, float* g_normals, float* g_params);
+                     const float* normals, const uint8_t* mask, const float* params, const float* g,
+                     float* g_z, float* g_normals, float* g_params);
 int32_t hdao_vjp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
                      const double* normals, const uint8_t* mask, const double* params,
                      const double* g, double* g_z, double* g_normals, double* g_params);
@@ -113,12 +119,12 @@ int32_t hdao_vjp_f64(const hdao_config* c, int64_t batch, hdao_strides s, const 
 // The forward, also writing res (B, 2, H, W), dense: per pixel the occlusion sum and the normal
 // gate (1 without normals). hdao_vjp_res takes that residual (from the same inputs) and skips
 // recomputing the forward; its results have the same bits as hdao_vjp's.
-int32_t hdao_forward_res_f32(const hdao_config* c, int64_t batch, hdao_strides s,
-                             const float* z, const float* normals, const uint8_t* mask,
-                             const float* params, float* ao, float* res);
-int32_t hdao_forward_res_f64(const hdao_config* c, int64_t batch, hdao_strides s,
-                             const double* z, const double* normals, const uint8_t* mask,
-                             const double* params, double* ao, double* res);
+int32_t hdao_forward_res_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
+                             const float* normals, const uint8_t* mask, const float* params,
+                             float* ao, float* res);
+int32_t hdao_forward_res_f64(const hdao_config* c, int64_t batch, hdao_strides s, const double* z,
+                             const double* normals, const uint8_t* mask, const double* params,
+                             double* ao, double* res);
 int32_t hdao_vjp_res_f32(const hdao_config* c, int64_t batch, hdao_strides s, const float* z,
                          const float* normals, const uint8_t* mask, const float* params,
                          const float* res, const float* g, float* g_z, float* g_normals,
@@ -132,6 +138,11 @@ int32_t hdao_vjp_res_f64(const hdao_config* c, int64_t batch, hdao_strides s, co
 // +-700 in double). For tests of its accuracy and the benchmark's bound.
 void hdao_exp_f32(const float* x, float* y, int64_t n);
 void hdao_exp_f64(const double* x, double* y, int64_t n);
+
+// The kernel's constants for the compute type of `bytes` (4: float, 8: double), in this order:
+// cut, lim (= -log cut), sigmoid_arg, reflect_arg, reflect_margin, reflect_cap, sky (see
+// kernel_constants.h). Writes at most n; returns how many there are (0 for another size).
+int32_t hdao_kernel_constants(int32_t bytes, double* out, int32_t n);
 
 #ifdef __cplusplus
 }

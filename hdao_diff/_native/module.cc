@@ -3,8 +3,14 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
-static struct PyModuleDef hdao_lib_module = {
-    PyModuleDef_HEAD_INIT, "_lib", "The native HDAO kernel; used through ctypes.", -1, nullptr,
-    nullptr, nullptr, nullptr, nullptr};
+static struct PyModuleDef hdao_lib_module = {PyModuleDef_HEAD_INIT,
+                                             "_lib",
+                                             "The native HDAO kernel; used through ctypes.",
+                                             -1,
+                                             nullptr,
+                                             nullptr,
+                                             nullptr,
+                                             nullptr,
+                                             nullptr};
 
 PyMODINIT_FUNC PyInit__lib(void) { return PyModule_Create(&hdao_lib_module); }

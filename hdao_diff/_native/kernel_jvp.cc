@@ -1,0 +1,196 @@
+// The JVP: the forward and K tangents in one pass. Per tile the occlusion and derivative sums
+// (kernel_sums.h) with, per sample, the sample texels' tangent terms (`JvpPost`); then per
+// pixel the chain through the gate and the AO. Spatial tangents run in chunks of kMaxChunk.
+#include "kernel_modes.h"
+#include "kernel_sums.h"
+
+namespace hdao {
+namespace HDAO_ISA_NS {
+namespace {
+
+// Per sample, path and row: the tile's tangent sums -= the sample texels' coefficients times
+// their tangents (z's on path 0, zn's spatial ones on path 1).
+template <class T> struct JvpPost {
+  const Call<T>* k;
+  const Scratch<T>* R;
+  int r0;
+  bool tz, tn;  // spatial tangents of z / of zn present
+  HDAO_INLINE void operator()(int path, const Sample& sm, int i, int64_t ra, int64_t rb, Cols c,
+                              const T* cAp, const T* cBp) {
+    const int W = k->W;
+    const int64_t HW = k->HW, tw = (int64_t)k->tile * W;
+    if (path == 0 ? !tz : !tn) return;
+    const T* base = path == 0 ? k->tz : k->t_zn;
+    const T* __restrict cA = cAp;
+    const T* __restrict cB = cBp;
+    for (int q = 0; q < k->n_tangents; ++q) {
+      T* __restrict sum = R->tangent_sums + q * tw + (int64_t)(i - r0) * W;
+      const T* a = base + q * HW + ra * W;
+      const T* b = base + q * HW + rb * W;
+      for_columns(c, W, [&](auto clamp, int j0, int j1) {
+        constexpr bool CL = decltype(clamp)::value;
+        if (path == 0) {
+          // a sky sample's coefficient is 0 and its tangent is not used (it may be anything)
+#pragma GCC ivdep
+          for (int j = j0; j < j1; ++j) {
+            const T ta = a[column<CL>(j, sm.dx, W)], tb = b[column<CL>(j, -sm.dx, W)];
+            sum[j] -= (cA[j] != T(0) ? cA[j] * ta : T(0)) + (cB[j] != T(0) ? cB[j] * tb : T(0));
+          }
+        } else {
+#pragma GCC ivdep
+          for (int j = j0; j < j1; ++j)
+            sum[j] -= cA[j] * a[column<CL>(j, sm.dx, W)] + cB[j] * b[column<CL>(j, -sm.dx, W)];
+        }
+      });
+    }
+  }
+};
+
+// Spatial tangents of zn: (fin ? t_z : 0) + d(nhat_z) * normal_scale, per tangent.
+template <class T> void jvp_prep_task(void* ctx, int64_t t, int) {
+  Call<T>& k = *(Call<T>*)ctx;
+  const TileRows tr = tile_rows(k, t);
+  value_planes(k, tr.r0, tr.r1, true);
+  if (!k.t_zn) return;
+  const int64_t HW = k.HW;
+  for (int q = 0; q < k.n_tangents; ++q)
+    for (int64_t p = (int64_t)tr.r0 * k.W; p < (int64_t)tr.r1 * k.W; ++p) {
+      T dz = T(0);
+      if (k.tz && finite(k.item.z[p])) dz = k.tz[q * HW + p];
+      T du[3] = {T(0), T(0), T(0)};
+      if (k.tn) {
+        const T* tn = k.tn + q * 3 * HW;
+        unit_tangent(k, p, tn[p], tn[HW + p], tn[2 * HW + p], du);
+      }
+      k.t_zn[q * HW + p] = dz + du[2] * k.item.ns;
+    }
+}
+
+// dG plus the gate's tangent through its four normal dot products at one pixel, for the raw
+// normal tangent tn.
+template <class T>
+HDAO_INLINE T add_gate_tangent(const Call<T>& k, const Gate<T>& g, const T* tn, T dG) {
+  const int64_t HW = k.HW;
+  const T* u = k.unit_n;
+  for (int e = 0; e < 4; ++e) {
+    const int64_t a = g.pa[e], b = g.pb[e];
+    T ta[3], tb[3];
+    unit_tangent(k, a, tn[a], tn[HW + a], tn[2 * HW + a], ta);
+    unit_tangent(k, b, tn[b], tn[HW + b], tn[2 * HW + b], tb);
+    const T dd = (ta[0] * u[b] + ta[1] * u[HW + b]) + ta[2] * u[2 * HW + b] +
+                 ((u[a] * tb[0] + u[HW + a] * tb[1]) + u[2 * HW + a] * tb[2]);
+    dG += g.dG_ddot[e] * dd;
+  }
+  return dG;
+}
+
+template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
+  Call<T>& k = *(Call<T>*)ctx;
+  const Scratch<T> R = scratch_of(k, slot);
+  const Item<T>& item = k.item;
+  const int W = k.W;
+  const int64_t HW = k.HW;
+  const TileRows tr = tile_rows(k, t);
+  const int64_t tw = (int64_t)k.tile * W;
+  // The value with the same bits as the forward, and the derivative sums.
+  if (k.soft) {
+    JvpPost<T> post{&k, &R, tr.r0, k.tz != nullptr, k.t_zn != nullptr};
+    if (k.tz || k.t_zn) memset(R.tangent_sums, 0, sizeof(T) * k.n_tangents * tw);
+    if (k.normals)
+      grad_tile<T, true, true>(k, tr.r0, tr.r1, R, post);
+    else
+      grad_tile<T, false, true>(k, tr.r0, tr.r1, R, post);
+  } else {
+    occ_tile(k, tr.r0, tr.r1, R);
+  }
+  const Sums<T> S = sums_at(k, R, 0);
+  for (int i = tr.r0; i < tr.r1; ++i) {
+    const int64_t o = (int64_t)i * W, ot = (int64_t)(i - tr.r0) * W;
+    for (int j = 0; j < W; ++j) {
+      const int64_t p = o + j, pt = ot + j;
+      const T occ = R.occ_tile[pt];
+      Gate<T> g;
+      T occt = occ;
+      if (k.normals) {
+        g = gate_at(k, i, j);
+        occt = occ * g.G;
+      }
+      const T x = occt * item.scale;
+      const bool keep = keep_at(k, p);
+      if (k.ao && k.write_ao) k.ao[p] = keep ? T(1) - clamp_(x, T(0), T(1)) : T(1);
+      const bool pass = keep && x >= T(0) && x <= T(1);
+      for (int q = 0; q < k.n_tangents; ++q) {
+        const T* tp = k.tp + q * HDAO_NPARAM;
+        T docc = T(0);
+        const T dns = tp[HDAO_NORMAL_SCALE];
+        if (k.soft) {
+          const T da = tp[HDAO_ACCEPT], dr = tp[HDAO_REJECT];
+          docc = (k.tz || k.t_zn) ? R.tangent_sums[q * tw + pt] : T(0);
+          if (k.tz && keep) docc += S.c[pt] * k.tz[q * HW + p];
+          docc += (-item.valley.ia * S.a[pt]) * da + (item.valley.ir * S.r[pt]) * dr +
+                  S.ia[pt] * item.ts.d_ia(da, dr) + S.ir[pt] * item.ts.d_ir(dr);
+          if (k.normals) {
+            T dznc = k.unit_n[2 * HW + p] * dns;
+            if (k.t_zn) dznc += k.t_zn[q * HW + p];
+            docc += S.cn[pt] * dznc - S.nz[pt] * dns;
+          }
+        }
+        T docct = docc;
+        if (k.normals) {
+          const T daa = tp[HDAO_ACCEPT_ANGLE];
+          T dG = g.dG_daa * daa + g.dG_diang * item.ts.d_iang(daa);
+          if (k.tn) dG = add_gate_tangent(k, g, k.tn + q * 3 * HW, dG);
+          docct = docc * g.G + occ * dG;
+        }
+        const T dx = docct * item.scale + occt * (tp[HDAO_INTENSITY] / (T)k.c->norm);
+        k.tao[(int64_t)q * HW + p] = pass ? -dx : T(0);
+      }
+    }
+  }
+}
+
+// Spatial tangents per pass: bounds the memory of their planes and tile sums. Parameter-only
+// tangents need neither and all run in one pass.
+constexpr int kMaxChunk = 4;
+
+}  // namespace
+
+template <class T> int32_t jvp(HDAO_JVP_ARGS(T)) {
+  Call<T> k;
+  Setup su;
+  const bool normals = c->has_normals != 0;
+  const bool spatial = normals && (t_z || t_n);  // zn has spatial tangents
+  const bool sums = t_z || spatial;              // the per-pixel sample-tangent sums
+  const int chunk = sums ? kMaxChunk : max_(K, 1);
+  const int n_chunk = (int)min_<int64_t>(K, chunk);
+  const int64_t planes = 1 + (normals ? 4 + (spatial ? n_chunk : 0) : 0);
+  if (!setup(k, su, c, n_threads, planes, sums ? n_chunk : 1, forward_tile(c))) return kNoMemory;
+  k.z_plane = (T*)su.planes;
+  k.unit_n = normals ? k.z_plane + k.HW : nullptr;
+  k.zn = normals ? k.z_plane + 4 * k.HW : nullptr;
+  T* t_zn = spatial ? k.z_plane + 5 * k.HW : nullptr;
+  for (int64_t b = 0; b < batch; ++b) {
+    const int32_t st = set_item(k, b, s, z, n, m, p);
+    if (st) return st;
+    k.ao = ao ? ao + b * k.HW : nullptr;
+    for (int q0 = 0; q0 < (K > 0 ? K : 1); q0 += chunk) {
+      k.n_tangents = (int)max_<int64_t>(min_<int64_t>(K - q0, chunk), 0);
+      k.tz = t_z ? t_z + b * ts.z + (int64_t)q0 * k.HW : nullptr;
+      k.tn = (t_n && normals) ? t_n + b * ts.normals + (int64_t)q0 * 3 * k.HW : nullptr;
+      k.tp = t_p + b * ts.params + (int64_t)q0 * HDAO_NPARAM;
+      k.tao = t_ao + (b * K + q0) * k.HW;
+      k.t_zn = t_zn;
+      k.write_ao = q0 == 0;  // ao written once
+      parallel_for(k.n_threads, k.n_tiles, jvp_prep_task<T>, &k);
+      parallel_for(k.n_threads, k.n_tiles, jvp_task<T>, &k);
+      if (K == 0) break;
+    }
+  }
+  return kOk;
+}
+
+template int32_t jvp<float>(HDAO_JVP_ARGS(float));
+template int32_t jvp<double>(HDAO_JVP_ARGS(double));
+
+}  // namespace HDAO_ISA_NS
+}  // namespace hdao
