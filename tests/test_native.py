@@ -337,6 +337,26 @@ def test_exp_accuracy(dtype, ulps):
     assert float(err.max()) <= ulps
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_kernel_constants_match_the_definition(dtype):
+    """The kernel's cutoff is _kernel.cutoff's; its other bounds have the properties it needs."""
+    import math
+    from types import SimpleNamespace
+
+    from hdao_diff import _kernel
+
+    k = nat.kernel_constants(dtype)
+    cut = _kernel.cutoff(SimpleNamespace(tiny=lambda x: float(np.finfo(x.dtype).tiny)),
+                         np.zeros(1, dtype))
+    assert k["cut"] == cut and k["lim"] == -math.log(cut)
+    one, fi = dtype(1), np.finfo(dtype)
+    assert one / (one + one / dtype(k["reflect_cap"])) == one  # the reflected B sigmoid is 1
+    for bound in ("sigmoid_arg", "reflect_arg"):  # exp stays finite and normal within +-bound
+        assert math.exp(k[bound]) < fi.max and math.exp(-k[bound]) > fi.tiny
+    assert 2 / (k["reflect_arg"] - k["lim"] - k["reflect_margin"]) > 0
+    assert np.isfinite(dtype(k["sky"])) and k["sky"] < -1e29
+
+
 def test_bad_inputs():
     from hdao_diff._errors import DTypeError, ParameterError
 

@@ -7,9 +7,10 @@ namespace hdao {
 template <class T> struct Constants;
 
 template <> struct Constants<double> {
-  // _kernel.cutoff: valley terms below cut (tiny^(1/3), computed in double as Python does) are
-  // dropped; lim = -log(cut) bounds the exponentials' arguments.
-  static constexpr double cut = 2.8134813001038266e-103, lim = 236.43152524014614;
+  // _kernel.cutoff: valley terms below cut (tiny ** (1 / 3) as Python computes it) are
+  // dropped; lim = -log(cut) bounds the exponentials' arguments (tests/test_native.py checks
+  // both against the definition).
+  static constexpr double cut = 2.8126442852362986e-103, lim = 236.13213951075468;
   // The sigmoids' exp argument bound, and the reflected passes' bound on theirs (2 / T must
   // stay below reflect_arg - lim - reflect_margin, so that a clamped sample's reflection is
   // dropped, or rounds 1 + e to 1, exactly as the direct test does).
@@ -22,7 +23,7 @@ template <> struct Constants<double> {
 };
 
 template <> struct Constants<float> {
-  static constexpr double cut = 2.2737367544323206e-13, lim = 29.112182530740236;
+  static constexpr double cut = 2.273736754432324e-13, lim = 29.112181583517703;
   static constexpr float sigmoid_arg = 80.0f, reflect_arg = 86.0f, reflect_margin = 5.0f;
   static constexpr float reflect_cap = 65659968.0f;  // K = e^18
   static constexpr float sky = -1e30f;
