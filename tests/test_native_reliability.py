@@ -164,6 +164,22 @@ def test_image_size_bounds(hw):
         nat.config(recipe(1, (1.0, 1.0)), *hw)
 
 
+@pytest.mark.parametrize("dtype,temperature", [(np.float64, 1e-306), (np.float64, 1e300),
+                                               (np.float32, 1e-40), (np.float32, 1e29)])
+def test_temperatures_the_kernel_cannot_represent_are_parameter_errors(dtype, temperature):
+    """Too small: an inverse temperature overflows; too large: sky's pairs would no longer be
+    dropped. Either is a ParameterError, never NaN or a silently different AO."""
+    z, _ = _scene(5, 6, dtype=dtype)
+    z[2, 2] = np.inf
+    cfg = nat.config(recipe(2, (1.0, 1.0)), 5, 6, soft=True)
+    p = nat.params_vector(1.0, 0.0, *PARAMS[2:], temperature, dtype=dtype)
+    with pytest.raises(ParameterError, match="temperature"):
+        nat.forward(cfg, z[None], p)
+    fine = nat.params_vector(1.0, 0.0, *PARAMS[2:], temperature * (1e6 if temperature < 1
+                                                                    else 1e-6), dtype=dtype)
+    assert np.isfinite(nat.forward(cfg, z[None], fine)).all()
+
+
 # --------------------------------------------------------------------------------------------
 # Empty batches
 

@@ -354,6 +354,10 @@ int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const T* z, const T* n, 
   it.ts.set(it.accept, it.reject, it.aa, it.temp, (T)k.c->accept_floor, (T)k.c->angle_floor);
   // a temperature so small against the radii that an inverse temperature overflows T
   if (!finite(it.ts.ia) || !finite(it.ts.ir) || !finite(it.ts.iang)) return kBadTemperature;
+  // nor so large that the sky sentinel's pairs would survive: their reject exponential must
+  // reach the clamp (with half the sentinel's distance to spare for the centre's depth)
+  const T sky_reach = (T(-0.5) * Constants<T>::sky - it.reject) * it.ts.ir;
+  if (!(sky_reach >= (T)(Constants<T>::lim + 1.0))) return kBadTemperature;
   v.ia = it.ts.ia, v.ir = it.ts.ir;
   // The reflected passes (kernel_sums.h) when their exponentials stay in range.
   const double span = 2.0 * (double)max_(it.accept * v.ia, it.reject * v.ir);
