@@ -40,8 +40,7 @@ struct Call {
   std::vector<double> weights;  // the kernel takes float64 weights whatever the image dtype
 };
 
-template <typename T>
-ffi::ErrorOr<T> Get(const ffi::Dictionary& attrs, const char* name) {
+template <typename T> ffi::ErrorOr<T> Get(const ffi::Dictionary& attrs, const char* name) {
   return attrs.get<T>(name);
 }
 
@@ -68,9 +67,12 @@ ffi::Error Setup(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   auto zd = z.dimensions();
   if (zd.size() < 2) return ffi::Error::InvalidArgument("hdao ffi: z must be (B?, H, W)");
   const int64_t h = zd[zd.size() - 2], w = zd[zd.size() - 1];
+  if (h < 1 || w < 1 || h > HDAO_MAX_SIDE || w > HDAO_MAX_SIDE || h * w > HDAO_MAX_TEXELS)
+    return ffi::Error::InvalidArgument("hdao ffi: z's image size is outside the kernel's bounds");
   auto od = offsets.dimensions();
   auto wd = weights.dimensions();
-  if (od.size() != 2 || od[1] != 2 || wd.size() != 2 || wd[0] != od[0] || wd[1] != 4)
+  if (od.size() != 2 || od[1] != 2 || wd.size() != 2 || wd[0] != od[0] || wd[1] != 4 ||
+      od[0] > HDAO_MAX_GATHERS)
     return ffi::Error::InvalidArgument("hdao ffi: offsets must be (G, 2), weights (G, 4)");
   auto norm = Get<double>(attrs, "norm");
   auto accept_floor = Get<double>(attrs, "accept_floor");
@@ -139,36 +141,39 @@ int64_t BatchOf(ffi::AnyBuffer::Dimensions dims, size_t rank) {
   return dims.size() == rank + 1 ? dims[0] : 1;
 }
 
+// The kernel's hdao_status, by value, as an XLA FFI error.
 ffi::Error Status(int32_t rc) {
-  if (rc == 0) return ffi::Error::Success();
-  return ffi::Error::Internal(std::string("hdao native kernel: ") + hdao_last_error());
+  if (rc == HDAO_OK) return ffi::Error::Success();
+  const std::string msg = std::string("hdao native kernel: ") + hdao_last_error();
+  switch (rc) {
+    case HDAO_ERR_PARAMS:
+    case HDAO_ERR_ARGUMENT:
+    case HDAO_ERR_SHAPE:
+    case HDAO_ERR_ENVIRONMENT: return ffi::Error::InvalidArgument(msg);
+    case HDAO_ERR_NO_MEMORY: return ffi::Error(ffi::ErrorCode::kResourceExhausted, msg);
+    default: return ffi::Error::Internal(msg);
+  }
 }
 
-template <typename P>
-P* Off(P* p, int64_t n) {
-  return p ? p + n : nullptr;
-}
-
-bool ParamsError() { return std::strncmp(hdao_last_error(), "params:", 7) == 0; }
+template <typename P> P* Off(P* p, int64_t n) { return p ? p + n : nullptr; }
 
 // run(b0, nb) calls the kernel on items [b0, b0 + nb); outs are (pointer, elements per item).
 // On a parameter error, items are run one by one and those the kernel rejects become NaN.
 template <typename F, typename Run>
 ffi::Error Tolerant(int64_t batch, Run run, std::initializer_list<std::pair<F*, int64_t>> outs) {
   int32_t rc = run(0, batch);
-  if (rc == 0 || !ParamsError()) return Status(rc);
+  if (rc != HDAO_ERR_PARAMS) return Status(rc);
   for (int64_t b = 0; b < batch; ++b) {
     rc = run(b, 1);
-    if (rc == 0) continue;
-    if (!ParamsError()) return Status(rc);
+    if (rc == HDAO_OK) continue;
+    if (rc != HDAO_ERR_PARAMS) return Status(rc);
     for (const auto& [p, n] : outs)
       if (p) std::fill(p + b * n, p + (b + 1) * n, std::numeric_limits<F>::quiet_NaN());
   }
   return ffi::Error::Success();
 }
 
-template <ffi::DataType T>
-const ffi::NativeType<T>* Data(ffi::Buffer<T> b, bool present) {
+template <ffi::DataType T> const ffi::NativeType<T>* Data(ffi::Buffer<T> b, bool present) {
   return present ? b.typed_data() : nullptr;
 }
 
@@ -177,16 +182,13 @@ const uint8_t* MaskData(ffi::AnyBuffer m, bool present) {
 }
 
 // The C entry points by dtype.
-template <typename F>
-struct Kernel;
-template <>
-struct Kernel<float> {
+template <typename F> struct Kernel;
+template <> struct Kernel<float> {
   static constexpr auto forward = hdao_forward_f32;
   static constexpr auto jvp = hdao_jvp_f32;
   static constexpr auto vjp = hdao_vjp_f32;
 };
-template <>
-struct Kernel<double> {
+template <> struct Kernel<double> {
   static constexpr auto forward = hdao_forward_f64;
   static constexpr auto jvp = hdao_jvp_f64;
   static constexpr auto vjp = hdao_vjp_f64;
@@ -199,34 +201,34 @@ ffi::Error Forward(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask
   using F = ffi::NativeType<T>;
   Call k;
   const int64_t batch = BatchOf(ao->dimensions(), 2);
-  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
-      e.failure())
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k); e.failure())
     return e;
   const int64_t hw = int64_t{k.c.h} * k.c.w;
   const F* n = Data(normals, k.c.has_normals);
   const uint8_t* m = MaskData(mask, k.c.has_mask);
   F* out = ao->typed_data();
   auto run = [&](int64_t b0, int64_t nb) {
-    return Kernel<F>::forward(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z,
-                              Off(n, b0 * k.s.normals), Off(m, b0 * k.s.mask),
-                              params.typed_data() + b0 * k.s.params, out + b0 * hw);
+    return Kernel<F>::forward(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals),
+                              Off(m, b0 * k.s.mask), params.typed_data() + b0 * k.s.params,
+                              out + b0 * hw);
   };
   return Tolerant<F>(k.batch, run, {{out, hw}});
 }
 
 template <ffi::DataType T>
-ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
-               ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
-               ffi::Buffer<T> t_z, ffi::Buffer<T> t_normals, ffi::Buffer<T> t_params,
-               ffi::Result<ffi::Buffer<T>> t_ao, ffi::Dictionary attrs) {
+ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ffi::Buffer<T> params,
+               ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights, ffi::Buffer<T> t_z,
+               ffi::Buffer<T> t_normals, ffi::Buffer<T> t_params, ffi::Result<ffi::Buffer<T>> t_ao,
+               ffi::Dictionary attrs) {
   using F = ffi::NativeType<T>;
   Call k;
   auto td = t_ao->dimensions();  // (B?, K, H, W)
   if (td.size() < 3) return ffi::Error::InvalidArgument("hdao ffi: t_ao must be (B?, K, H, W)");
   const int64_t batch = BatchOf(td, 3);
   const int64_t kk = td[td.size() - 3];
-  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
-      e.failure())
+  if (kk > HDAO_MAX_TANGENTS)
+    return ffi::Error::InvalidArgument("hdao ffi: more tangents than the kernel's bound");
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k); e.failure())
     return e;
   const int64_t hw = int64_t{k.c.h} * k.c.w;
   hdao_strides ts{};
@@ -242,8 +244,7 @@ ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
       return e;
   }
   if (has_tp) {
-    if (auto e = Stride("t_params", t_params.dimensions(), 2, batch, kk * HDAO_NPARAM,
-                        &ts.params);
+    if (auto e = Stride("t_params", t_params.dimensions(), 2, batch, kk * HDAO_NPARAM, &ts.params);
         e.failure())
       return e;
   }
@@ -256,28 +257,25 @@ ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   const F* tp = has_tp ? t_params.typed_data() : zero_tp.data();
   F* out = t_ao->typed_data();
   auto run = [&](int64_t b0, int64_t nb) {
-    return Kernel<F>::jvp(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals),
-                          Off(m, b0 * k.s.mask), params.typed_data() + b0 * k.s.params,
-                          static_cast<int32_t>(kk), ts, Off(tz, b0 * ts.z),
-                          Off(tn, b0 * ts.normals), tp + b0 * ts.params, nullptr,
-                          out + b0 * kk * hw);
+    return Kernel<F>::jvp(
+        &k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals), Off(m, b0 * k.s.mask),
+        params.typed_data() + b0 * k.s.params, static_cast<int32_t>(kk), ts, Off(tz, b0 * ts.z),
+        Off(tn, b0 * ts.normals), tp + b0 * ts.params, nullptr, out + b0 * kk * hw);
   };
   return Tolerant<F>(k.batch, run, {{out, kk * hw}});
 }
 
 template <ffi::DataType T>
-ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
-               ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
-               ffi::Buffer<T> g, ffi::Result<ffi::Buffer<T>> g_z,
-               ffi::Result<ffi::Buffer<T>> g_normals, ffi::Result<ffi::Buffer<T>> g_params,
-               ffi::Dictionary attrs) {
+ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ffi::Buffer<T> params,
+               ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights, ffi::Buffer<T> g,
+               ffi::Result<ffi::Buffer<T>> g_z, ffi::Result<ffi::Buffer<T>> g_normals,
+               ffi::Result<ffi::Buffer<T>> g_params, ffi::Dictionary attrs) {
   using F = ffi::NativeType<T>;
   Call k;
   auto gd = g.dimensions();
   if (gd.size() < 2) return ffi::Error::InvalidArgument("hdao ffi: g must be (B?, H, W)");
   const int64_t batch = BatchOf(gd, 2);
-  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k);
-      e.failure())
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k); e.failure())
     return e;
   auto need_z = Get<int32_t>(attrs, "need_z");
   auto need_n = Get<int32_t>(attrs, "need_normals");
@@ -300,13 +298,12 @@ ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   return Tolerant<F>(k.batch, run, {{gz, hw}, {gn, 3 * hw}, {gp, HDAO_NPARAM}});
 }
 
-template <ffi::DataType T>
-auto Inputs() {
+template <ffi::DataType T> auto Inputs() {
   return ffi::Ffi::Bind()
-      .Arg<ffi::Buffer<T>>()         // z
-      .template Arg<ffi::Buffer<T>>()  // normals
-      .template Arg<ffi::AnyBuffer>()  // mask
-      .template Arg<ffi::Buffer<T>>()  // params
+      .Arg<ffi::Buffer<T>>()                  // z
+      .template Arg<ffi::Buffer<T>>()         // normals
+      .template Arg<ffi::AnyBuffer>()         // mask
+      .template Arg<ffi::Buffer<T>>()         // params
       .template Arg<ffi::Buffer<ffi::S32>>()  // offsets
       .template Arg<ffi::Buffer<T>>();        // weights
 }
@@ -322,12 +319,20 @@ HDAO_EXPORT XLA_FFI_Error* hdao_ffi_vjp_f32(XLA_FFI_CallFrame*);
 HDAO_EXPORT XLA_FFI_Error* hdao_ffi_vjp_f64(XLA_FFI_CallFrame*);
 
 #define HDAO_FORWARD(T) Inputs<T>().Ret<ffi::Buffer<T>>().Attrs()
-#define HDAO_JVP(T)                                                                     \
-  Inputs<T>().Arg<ffi::Buffer<T>>().Arg<ffi::Buffer<T>>().Arg<ffi::Buffer<T>>().Ret< \
-      ffi::Buffer<T>>().Attrs()
-#define HDAO_VJP(T)                                                                     \
-  Inputs<T>().Arg<ffi::Buffer<T>>().Ret<ffi::Buffer<T>>().Ret<ffi::Buffer<T>>().Ret< \
-      ffi::Buffer<T>>().Attrs()
+#define HDAO_JVP(T)          \
+  Inputs<T>()                \
+      .Arg<ffi::Buffer<T>>() \
+      .Arg<ffi::Buffer<T>>() \
+      .Arg<ffi::Buffer<T>>() \
+      .Ret<ffi::Buffer<T>>() \
+      .Attrs()
+#define HDAO_VJP(T)          \
+  Inputs<T>()                \
+      .Arg<ffi::Buffer<T>>() \
+      .Ret<ffi::Buffer<T>>() \
+      .Ret<ffi::Buffer<T>>() \
+      .Ret<ffi::Buffer<T>>() \
+      .Attrs()
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_forward_f32, Forward<ffi::F32>, HDAO_FORWARD(ffi::F32));
 XLA_FFI_DEFINE_HANDLER_SYMBOL(hdao_ffi_forward_f64, Forward<ffi::F64>, HDAO_FORWARD(ffi::F64));
