@@ -180,9 +180,10 @@ class ModuleBase:
     accept_angle = property(lambda self: self.values()["accept_angle"],
                             doc="Current accept_angle.")
 
-    def _ao(self, depth, normals, mask, color):
-        """The forward up to the AO: input checks, linearisation, MSAA resolve, the operator.
-        Returns (camera Z, the current values, AO)."""
+    def _ao(self, depth, normals, mask, color, pixels=None):
+        """The forward up to the AO: input checks, linearisation, MSAA resolve, the operator
+        (at `pixels` only when given, see `hdao`). Returns (camera Z, the current values,
+        AO)."""
         be = self._backend
         _check_depth_and_color(be, depth, color)
         # Linearise before resolving, so "min" is the nearest sample in every encoding.
@@ -203,6 +204,7 @@ class ModuleBase:
             accept_angle=v["accept_angle"],
             mask=mask,
             temperature=self.temperature,
+            pixels=pixels,
         )
         return z, v, ao
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from jaxtyping import Array, ArrayLike, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .. import _frontend
 from .._params import DEFAULTS
@@ -22,15 +22,20 @@ def hdao(
     mask: Bool[ArrayLike, "H W"] | None = None,
     temperature: float | Float[ArrayLike, ""] | None = None,
     kernel: str | None = None,
-) -> Float[Array, "H W"]:
+    pixels: Int[ArrayLike, " N"] | None = None,
+) -> Float[Array, "H W"] | Float[Array, " N"]:
     """HDAO ambient occlusion of one (H, W) camera-Z image; see `hdao_diff.torch.hdao` for the
     meaning of every argument (the same, unbatched: normals (3, H, W), mask (H, W)).
+    `pixels`: (N,) int32 or int64 flat indices `row * W + col`, sorted and unique; the result
+    is then (N,), the AO at those pixels.
 
-    NaN checks and parameter range checks are Python errors on concrete arrays and
-    `eqx.error_if` run-time errors under `jit`. Unlike torch, `temperature` may also be a traced
-    scalar, so a temperature schedule (the fit's continuation) reuses one compiled function.
+    NaN checks, parameter range checks and `pixels`' value checks are Python errors on
+    concrete arrays and `eqx.error_if` run-time errors under `jit`. Unlike torch, `temperature`
+    may also be a traced scalar, so a temperature schedule (the fit's continuation) reuses one
+    compiled function.
     """
     a = _frontend.prepare(_ops, (), False, z, reject_radius, accept_radius, intensity, quality,
-                          kernel_scale, normals, normal_scale, accept_angle, mask, temperature)
+                          kernel_scale, normals, normal_scale, accept_angle, mask, temperature,
+                          pixels)
     return _native.hdao_kernel(kernel, _ops, *a.args, gather_loop=_gathers.gather_loop,
                                **a.kwargs)

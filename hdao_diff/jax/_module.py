@@ -6,7 +6,7 @@ from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .. import _module_config
 from .._errors import ParameterError
@@ -21,9 +21,11 @@ class HDAO(_module_config.ModuleBase, eqx.Module):
     storage, unbatched. The learnable parameters are the module's only array leaves (`u`, stored
     unconstrained), so `eqx.filter_grad` / optax see exactly them; everything else is static.
 
-    __call__(depth, normals=None, mask=None, color=None): depth (H, W) or MSAA samples (S, H, W),
-    S in 1, 2, 4, 8; normals (3, H, W); mask (H, W) bool; color (C, H, W). Returns AO (H, W), or
-    color * AO (C, H, W). `blur` exists for the same signature but must be None: the blur is
+    __call__(depth, normals=None, mask=None, color=None, pixels=None): depth (H, W) or MSAA
+    samples (S, H, W), S in 1, 2, 4, 8; normals (3, H, W); mask (H, W) bool; color (C, H, W).
+    Returns AO (H, W), or color * AO (C, H, W); with `pixels` ((N,) int32/int64 flat indices,
+    see `hdao_diff.jax.hdao`) AO (N,) at those pixels, or color * AO there (C, N). `blur`
+    exists for the same signature but must be None: the blur is
     kornia's (torch-only) joint bilateral filter.
     """
 
@@ -72,9 +74,12 @@ class HDAO(_module_config.ModuleBase, eqx.Module):
         normals: Float[ArrayLike, "3 H W"] | None = None,
         mask: Bool[ArrayLike, "H W"] | None = None,
         color: Float[ArrayLike, "C H W"] | None = None,
-    ) -> Float[Array, "H W"] | Float[Array, "C H W"]:
-        _, _, ao = self._ao(depth, normals, mask, color)
+        pixels: Int[ArrayLike, " N"] | None = None,
+    ) -> Float[Array, "H W"] | Float[Array, "C H W"] | Float[Array, "..."]:
+        _, _, ao = self._ao(depth, normals, mask, color, pixels)
         if color is None:
             return ao
         color = jnp.asarray(color)
+        if pixels is not None:
+            color = _ops.at_pixels(color, jnp.asarray(pixels))
         return color * ao.astype(color.dtype)[None]

@@ -468,9 +468,10 @@ def hdao(z, rec, reject, accept, intensity, *, normals=None, normal_scale=None,
 
 
 def hdao_kernel(kernel: str | None, ops, z, rec, reject, accept, intensity, *,
-                gather_loop=None, **kw):
+                gather_loop=None, pixels=None, **kw):
     """`_kernel.hdao_kernel` on the kernel `_dispatch.choose` picks for JAX's default backend:
-    native, or the shared kernel with the scan `gather_loop` (compiled) or its plain loop."""
+    native, or the shared kernel with the scan `gather_loop` (compiled) or its plain loop.
+    `pixels`: checked flat indices (N,); the AO (N,) at them only."""
     which = _dispatch.choose(kernel, "cpu" if jax.default_backend() == "cpu" else "gpu")
     if which == "native" and not _dispatch.native_status().get("xla_ffi"):
         if _dispatch.requested(kernel)[0] == "native":
@@ -478,10 +479,14 @@ def hdao_kernel(kernel: str | None, ops, z, rec, reject, accept, intensity, *,
                                          "without its XLA FFI handlers (no jaxlib headers)")
         which = "compiled"
     if which == "native":
-        return hdao(z, rec, reject, accept, intensity, **kw)
-    if which == "plain":
-        # Python floats are weak types: NumPy float64 weights would promote a float32 image's
-        # result to float64 when x64 is on
-        rec = dataclasses.replace(rec, weights=rec.weights.tolist())
-    return _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
-                               gather_loop=gather_loop if which == "compiled" else None, **kw)
+        ao = hdao(z, rec, reject, accept, intensity, **kw)
+    else:
+        if which == "plain":
+            # Python floats are weak types: NumPy float64 weights would promote a float32
+            # image's result to float64 when x64 is on
+            rec = dataclasses.replace(rec, weights=rec.weights.tolist())
+        ao = _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
+                                 gather_loop=gather_loop if which == "compiled" else None, **kw)
+    # every kernel's one pixel subset: a native subset kernel takes `pixels` in the native
+    # branch above and returns before this
+    return ao if pixels is None else ops.at_pixels(ao, pixels)

@@ -12,6 +12,7 @@ import numpy as np
 
 from .._checks import bad_values, check_float, compute_dtype_name, compute_value, representable
 from .._errors import NonFiniteError, ParameterError, ShapeError
+from .._frontend import check_pixel_values, pixel_rules
 from .._params import RANGES, check_param_value, check_temperature, in_range
 
 xp = jnp
@@ -152,6 +153,30 @@ def checked(named: dict) -> dict:
     bad = ~jnp.stack(ok)
     casts = {n: v.cast for n, v in traced.items()}
     return {**named, **eqx.branched_error_if(casts, bad.any(), jnp.argmax(bad), msgs)}
+
+
+#: dtypes of `hdao`'s pixels= indices (int64 becomes int32 when x64 is off: H * W < 2**31).
+PIXEL_DTYPES = ("int32", "int64")
+
+
+def dtype_name(a) -> str:
+    return str(np.dtype(a.dtype))
+
+
+def pixel_index(p, n: int):
+    """Flat pixel indices as a JAX array, their values checked (`_frontend.check_pixels`):
+    now when concrete, at run time (one `eqx.branched_error_if`) when traced."""
+    if is_traced(p):
+        rules = pixel_rules(jnp, p, n)
+        bad = jnp.stack([fails for fails, _ in rules])
+        return eqx.branched_error_if(p, bad.any(), jnp.argmax(bad), [m for _, m in rules])
+    check_pixel_values(np.asarray(p), n)
+    return jnp.asarray(p)
+
+
+def at_pixels(ao, p):
+    """AO (..., H, W) at flat pixel indices p (N,): (..., N)."""
+    return ao.reshape(*ao.shape[:-2], -1)[..., p]
 
 
 def on_device(x, like):

@@ -22,6 +22,7 @@ def hdao(
     mask: torch.Tensor | None = None,
     temperature: float | None = None,
     kernel: str | None = None,
+    pixels: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """HDAO ambient occlusion of camera-space Z.
 
@@ -37,13 +38,20 @@ def hdao(
             valley test, dimensionless and relative to each radius (see `_params.soft_scales`).
         kernel: None (HDAO_KERNEL, default "auto"), "auto", "native", "compiled" or "plain":
             which implementation runs (see `hdao_diff.kernel_info`).
+        pixels: optional (N,) int64 flat output-pixel indices `row * W + col`, sorted and
+            unique: the AO at those pixels only, the same values as the whole image's there
+            (the depth, normals and mask stay whole: each pixel gathers its neighbours, and
+            gradients reach every texel the selected pixels read). A sample of a large image
+            for a loss, as `hdao-fit --pixels` uses. Bad indices raise ShapeError (not 1-D),
+            DTypeError (not int64) or ParameterError (out of range, unsorted, duplicated).
 
     Returns:
-        (B, 1, H, W) AO in [0, 1]; float64 for float64 input, else float32.
+        (B, 1, H, W) AO in [0, 1]; float64 for float64 input, else float32. With `pixels`:
+        (B, N), the AO at those pixels.
     """
     a = _frontend.prepare(_ops, ("B",), True, z, reject_radius, accept_radius, intensity,
                           quality, kernel_scale, normals, normal_scale, accept_angle, mask,
-                          temperature)
+                          temperature, pixels)
     # memory-lean backward, compiled on large images
     ao = _native.hdao_kernel(kernel, _ops, *a.args, gather_loop=_fused.gather_loop, **a.kwargs)
-    return ao[:, None]
+    return ao if pixels is not None else ao[:, None]

@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from .. import _module_config
+from .._errors import ParameterError
 from .._params import PARAM_NAMES
 from .._reparam import from_unconstrained
 from . import _ops
@@ -30,9 +31,12 @@ class HDAO(_module_config.ModuleBase, nn.Module):
     differentiable in the radii); blur None, True, an odd kernel size, a dict of `Blur` fields or
     a `hdao_diff.torch.Blur` (kornia's joint bilateral filter guided by camera Z).
 
-    forward(depth, normals=None, mask=None, color=None): depth (B, 1, H, W) or MSAA samples
-    (B, S, H, W), S in 2, 4, 8 (linearised, then resolved); normals (B, 3, H, W); mask (B, 1, H, W)
-    bool; color (B, C, H, W). Returns AO (B, 1, H, W), or color * AO in color's dtype.
+    forward(depth, normals=None, mask=None, color=None, pixels=None): depth (B, 1, H, W) or MSAA
+    samples (B, S, H, W), S in 2, 4, 8 (linearised, then resolved); normals (B, 3, H, W); mask
+    (B, 1, H, W) bool; color (B, C, H, W). Returns AO (B, 1, H, W), or color * AO in color's
+    dtype. `pixels` ((N,) int64 flat indices row * W + col, sorted, unique; see `hdao`): AO
+    (B, N) at those pixels only, or color * AO there (B, C, N); not with a blur, which filters
+    the whole image.
 
     `torch.compile(module, fullgraph=True)` traces forward (blur and MSAA included) without graph
     breaks: the value checks (NaN, ranges) are skipped while compiling; each input size compiles
@@ -72,12 +76,18 @@ class HDAO(_module_config.ModuleBase, nn.Module):
         normals: torch.Tensor | None = None,
         mask: torch.Tensor | None = None,
         color: torch.Tensor | None = None,
+        pixels: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        z, v, ao = self._ao(depth, normals, mask, color)
+        if pixels is not None and self.blur is not None:
+            raise ParameterError("pixels: the blur filters the whole AO image, so it has no "
+                                 "value at a subset of pixels; use blur=None with pixels")
+        z, v, ao = self._ao(depth, normals, mask, color, pixels)
         if self.blur is not None:
             ao = blur_ao(self.blur, ao, z, v["reject_radius"], mask)
         if color is None:
             return ao
+        if pixels is not None:
+            return _ops.at_pixels(color, pixels) * ao[:, None].to(color.dtype)
         return color * ao.to(color.dtype)
 
     def extra_repr(self) -> str:

@@ -480,11 +480,16 @@ def hdao(z, rec: Recipe, reject, accept, intensity, *, normals=None, normal_scal
 
 
 def hdao_kernel(kernel: str | None, ops, z, rec: Recipe, reject, accept, intensity, *,
-                gather_loop=None, **kw):
+                gather_loop=None, pixels=None, **kw):
     """`_kernel.hdao_kernel` on the kernel `_dispatch.choose` picks for z's device: native, or
-    the shared kernel with the fast `gather_loop` (compiled) or its plain loop (plain)."""
+    the shared kernel with the fast `gather_loop` (compiled) or its plain loop (plain).
+    `pixels`: checked flat indices (N,); the AO (B, N) at them only."""
     which = _dispatch.choose(kernel, z.device.type)
     if which == "native":
-        return hdao(z, rec, reject, accept, intensity, **kw)
-    return _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
-                               gather_loop=gather_loop if which == "compiled" else None, **kw)
+        ao = hdao(z, rec, reject, accept, intensity, **kw)
+    else:
+        ao = _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
+                                 gather_loop=gather_loop if which == "compiled" else None, **kw)
+    # every kernel's one pixel subset: a native subset kernel takes `pixels` in the native
+    # branch above and returns before this
+    return ao if pixels is None else ops.at_pixels(ao, pixels)

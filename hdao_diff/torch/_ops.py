@@ -9,6 +9,7 @@ from torch._C import _functorch
 
 from .._checks import bad_values, check_float, compute_dtype_name, compute_value
 from .._errors import NonFiniteError, ShapeError, UnsupportedTransformError
+from .._frontend import check_pixel_values
 from .._params import check_param_value, check_temperature
 
 xp = torch
@@ -151,6 +152,25 @@ def scalar(name: str, v, like: torch.Tensor) -> torch.Tensor:
     if not torch.compiler.is_compiling():  # NumPy's cast, which dynamo does not trace
         value = check_param_value(name, compute_value(name, value, dtype_name(like)))
     return torch.as_tensor(value, dtype=like.dtype, device=like.device)
+
+
+#: dtypes of `hdao`'s pixels= indices.
+PIXEL_DTYPES = ("int64",)
+
+
+def pixel_index(p: torch.Tensor, n: int) -> torch.Tensor:
+    """Flat pixel indices, their values checked (`_frontend.check_pixels`) unless compiling or
+    batched by vmap (a host sync, and no single value to test)."""
+    if not torch.compiler.is_compiling() and not _functorch.is_functorch_wrapped_tensor(p):
+        with torch._C._DisableFuncTorch():  # an unbatched index read under a transform
+            check_pixel_values(p.detach().cpu().numpy(), n)
+    return p
+
+
+def at_pixels(ao: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """AO (B, H, W) at flat pixel indices p (N,): (B, N); its gradient reaches every texel the
+    selected pixels read through the kernel's own VJP."""
+    return ao.flatten(-2).index_select(-1, p.to(ao.device))
 
 
 def checked(named: dict) -> dict:
