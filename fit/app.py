@@ -140,7 +140,8 @@ def run_fit(
     if ray is None or not per_scene:  # the fit runs here: will it fit, before any render
         w, h = parse_resolution(resolution)
         counts = [len(get_scene(n, views=views).views) for n in scenes]
-        check_memory([[(h, w)] * c for c in counts] if per_scene else [[(h, w)] * sum(counts)])
+        px = [[w * h] * c for c in counts] if per_scene else [[w * h] * sum(counts)]
+        check_memory(px, (h, w))
     with connect(ray) as engine:
         problems = scene_problems(scenes, resolution=resolution, spp=spp, radius=radius,
                                   seed=seed, views=views, cache=cache, weighting=weighting,
@@ -207,7 +208,8 @@ def fit_problems(
     for p in problems:
         check_fittable(p)
     if engine is None or not per_scene:  # the fit runs in this process
-        check_memory([[t.shape for t in p.targets] for p in problems])
+        check_memory([[_scored_pixels(t) for t in p.targets] for p in problems],
+                     problems[0].targets[0].shape)
     width = problems[0].targets[0].shape[1]
     if kernel_scale is not None:
         candidates = [tuple(float(v) for v in kernel_scale)]
@@ -274,14 +276,21 @@ def available_memory() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
-def check_memory(shapes: Sequence[Sequence[tuple[int, int]]]) -> None:
+def _scored_pixels(t: Target) -> int:
+    """The pixels a view's errors are taken at: its pixel sample's, else the whole image's."""
+    sample = getattr(t, "pixels", None)
+    return int(np.size(sample)) if sample is not None else int(np.prod(t.shape))
+
+
+def check_memory(pixels: Sequence[Sequence[int]], shape: tuple[int, int]) -> None:
     """Refuse, before anything is rendered or solved, a fit whose estimated peak memory
-    (`fit.solve.peak_bytes`, from the views' shapes) exceeds what this machine has free."""
-    need = peak_bytes(shapes)
+    (`fit.solve.peak_bytes`, from the pixels each view scores) exceeds what this machine has
+    free. `shape` (H, W) is the views' size, for the message."""
+    need = peak_bytes(pixels)
     free = available_memory()
     if need > free:
-        h, w = shapes[0][0]
-        views = sum(len(v) for v in shapes)
+        h, w = shape
+        views = sum(len(v) for v in pixels)
         raise ParameterError(
             f"resolution: fitting {views} view(s) at {w}x{h} needs about {need / 2**30:.1f} GiB "
             f"of memory, and {free / 2**30:.1f} GiB is available; fit at a lower --resolution "

@@ -56,15 +56,15 @@ _RESULT_NAMES = ("successful", "nonlinear_max_steps_reached", "nonlinear_diverge
                  "singular", "breakdown", "stagnation", "max_steps_reached")
 
 
-def peak_bytes(shapes: Sequence[Sequence[tuple[int, int]]]) -> int:
-    """About the peak memory of a fit of problems whose views have `shapes` ((H, W) per view,
-    per problem): the larger of the profiled hard scorer on the largest problem (`CHUNK` rows
-    at once, each holding `PROFILE_POINTS` candidate AO images beside its op output and error,
-    float32) and the solve (every start of every problem holds its residuals and their
+def peak_bytes(pixels: Sequence[Sequence[int]]) -> int:
+    """About the peak memory of a fit of problems whose views score `pixels` pixels each (per
+    view, per problem): the larger of the profiled hard scorer on the largest problem (`CHUNK`
+    rows at once, each holding `PROFILE_POINTS` candidate AO images beside its op output and
+    error, float32) and the solve (every start of every problem holds its residuals and their
     Jacobian, one column per parameter, and as much again in the solver's work)."""
-    pixels = [sum(h * w for h, w in views) for views in shapes]
-    scorer = 4 * max(pixels) * CHUNK * (PROFILE_POINTS + 2)
-    solve = 4 * sum(pixels) * STARTS * (len(PARAM_NAMES) + 1) * 2
+    total = [sum(views) for views in pixels]
+    scorer = 4 * max(total) * CHUNK * (PROFILE_POINTS + 2)
+    solve = 4 * sum(total) * STARTS * (len(PARAM_NAMES) + 1) * 2
     return max(scorer, solve)
 
 

@@ -94,6 +94,7 @@ def test_a_fit_too_large_for_memory_is_refused_before_it_renders(tmp_path, capsy
 def test_the_memory_estimate_follows_the_pixel_count():
     from fit.solve import peak_bytes
 
-    one = peak_bytes([[(64, 64)]])
-    assert peak_bytes([[(128, 128)]]) == 4 * one
-    assert peak_bytes([[(64, 64), (64, 64)]]) == 2 * one
+    one = peak_bytes([[64 * 64]])
+    assert peak_bytes([[128 * 128]]) == 4 * one
+    assert peak_bytes([[64 * 64, 64 * 64]]) == 2 * one
+    assert peak_bytes([[64 * 64], [64 * 64]]) == one  # problems are scored one at a time
