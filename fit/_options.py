@@ -49,3 +49,11 @@ SEED_RANGE = (0, (1 << 63) - 1)
 
 #: Most views of one scene a command renders or fits (``--views``).
 MAX_VIEWS = 1024
+
+#: Pixels a view's sample may hold (``hdao-fit --pixels``): up to every pixel of the largest
+#: image.
+PIXELS_RANGE = (1, MAX_SIDE * MAX_SIDE)
+
+#: ``hdao-fit``'s per-view pixel budget (None: every pixel): the fitted constants' full-image
+#: error stays within a small fraction of an all-pixels fit's, at a cost flat in resolution.
+DEFAULT_PIXELS: int | None = None

@@ -20,7 +20,15 @@ from hdao_diff import DEFAULTS, Effects, ParameterError
 
 from ._options import DEFAULT_RESOLUTION, DEFAULT_SPP
 from .baseline import grid_search
-from .objective import Target, param_names, target_from_gbuffer
+from .objective import (
+    Target,
+    counted_pixels,
+    param_names,
+    sample_errors,
+    sample_target,
+    target_from_gbuffer,
+)
+from .pixel_sample import estimate_mean, sample_pixels
 from .report import evaluate, save_report_png, stderr_row, table
 from .solve import FitResult, fit_many, kernel_scale_candidates, peak_bytes
 
@@ -36,6 +44,8 @@ class Problem:
     radii_px: list[float | None] = field(default_factory=list)
     sidecars: list[dict[str, Any]] = field(default_factory=list)
     renders: list[dict[str, Any]] = field(default_factory=list)  # run.json: scene, view, node
+    #: per view, the pixel budget's sample the ground truth was traced at (empty: none yet)
+    samples: list[Any] = field(default_factory=list)
 
 
 def scene_effects(scene: Any) -> Effects:
@@ -62,33 +72,46 @@ def scene_problem(
     weighting: str = "uniform",
     progress: bool | None = None,
     engine: Any = None,
+    pixels: int | None = None,
+    pixel_seed: int = 0,
 ) -> Problem:
     """Render (or reuse from cache) the views of one scene: here, or on Ray with an `engine`
-    (`fit.cluster.connect`)."""
+    (`fit.cluster.connect`); see `scene_problems` for `pixels`."""
     return scene_problems([name], resolution=resolution, spp=spp, radius=radius, seed=seed,
                           views=views, cache=cache, weighting=weighting, progress=progress,
-                          engine=engine)[0]
+                          engine=engine, pixels=pixels, pixel_seed=pixel_seed)[0]
 
 
 def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION,
                    spp: int = DEFAULT_SPP, radius: float | None = None, seed: int = 0,
                    views: int | None = None, cache: str = "out/cache",
                    weighting: str = "uniform", progress: bool | None = None,
-                   engine: Any = None) -> list[Problem]:
-    """One problem per scene; every (scene, view) render is one task under Ray."""
+                   engine: Any = None, pixels: int | None = None,
+                   pixel_seed: int = 0) -> list[Problem]:
+    """One problem per scene; every (scene, view) render is one task under Ray. With a pixel
+    budget `pixels` (and no `engine`), each view's G-buffer is rendered whole and its AO traced
+    only at the sample the fit will use (`sample_pixels` of its counted pixels, `pixel_seed`),
+    through the cache's sparse store; under Ray the views are rendered whole."""
     from .cluster import RenderRequest, render_views, run_record
     from .scenes import get_scene
 
     scenes = [get_scene(n, views=views) for n in names]
     requests = [RenderRequest(sc, v, resolution, spp, radius, seed)
                 for sc in scenes for v in range(len(sc.views))]
-    gbs = iter(render_views(requests, cache, engine=engine, progress=progress))
+    sampled = pixels is not None and engine is None
+    gbs = iter(render_views(requests, cache, engine=engine, progress=progress)
+               if not sampled else [])
     problems = []
     for scene in scenes:
         effects = scene_effects(scene)
         p = Problem(scene.name, [scene.name], [], [])
         for v in range(len(scene.views)):
-            gb = next(gbs)
+            if sampled:
+                gb, sample = _render_sampled(scene, v, resolution, spp, radius, seed, cache,
+                                             effects, pixels, pixel_seed, progress)
+                p.samples.append(sample)
+            else:
+                gb = next(gbs)
             t = target_from_gbuffer(gb, effects, scene.stem(v), weighting=weighting)
             p.targets.append(t)
             p.view_names.append(scene.stem(v))
@@ -101,6 +124,25 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
     return problems
 
 
+def _render_sampled(scene, view, resolution, spp, radius, seed, cache, effects, budget,
+                    pixel_seed, progress):
+    """(G-buffer, sample): the whole G-buffer, the sample of its counted pixels, AO traced
+    there (a cached full render or sparse store serves what it holds)."""
+    from . import _signals
+    from .groundtruth import render_cached
+
+    _signals.stage("render")
+    kw = dict(cache_dir=cache, progress=progress)
+    base = render_cached(scene, view, resolution, spp, radius, seed,
+                         pixels=np.array([], np.int64), **kw)
+    drawable = counted_pixels(target_from_gbuffer(base, effects, scene.stem(view),
+                                                  weighting="uniform"))
+    sample = sample_pixels(drawable, budget, pixel_seed)
+    gb = render_cached(scene, view, resolution, spp, radius, seed, pixels=sample.pixels, **kw)
+    gb.meta["cached"] = bool(base.meta.get("cached") and gb.meta.get("cached"))
+    return gb, sample
+
+
 def merge(problems: Sequence[Problem]) -> Problem:
     """One shared set over several scenes (their mean error)."""
     out = Problem("+".join(p.label for p in problems), [], [], [])
@@ -111,6 +153,7 @@ def merge(problems: Sequence[Problem]) -> Problem:
         out.radii_px += p.radii_px
         out.sidecars += p.sidecars
         out.renders += p.renders
+        out.samples += p.samples
     return out
 
 
@@ -126,12 +169,16 @@ def run_fit(
     weighting: str = "uniform",
     cache: str = "out/cache",
     ray: str | None = None,
+    pixels: int | None = None,
+    pixel_seed: int = 0,
     **kwargs: Any,
 ) -> list[dict[str, Any]]:
     """Fit the scenes' views: one shared set (default) or one set per scene (`per_scene`).
     `ray` (`local`, `auto`, `HOST:PORT`, `ray://HOST:PORT`; `fit.cluster`) runs each render,
-    and with `per_scene` each fit group, as a Ray task; the shared fit stays here. Other
-    keywords go to `fit_problems`. Returns the params.json contents."""
+    and with `per_scene` each fit group, as a Ray task; the shared fit stays here. `pixels`:
+    a per-view pixel budget (None: every pixel), whose sample alone gets ground-truth AO when
+    rendering here (`scene_problems`). Other keywords go to `fit_problems`. Returns the
+    params.json contents."""
     from ._render_args import parse_resolution
     from .cluster import connect
     from .scenes import get_scene
@@ -145,11 +192,12 @@ def run_fit(
     with connect(ray) as engine:
         problems = scene_problems(scenes, resolution=resolution, spp=spp, radius=radius,
                                   seed=seed, views=views, cache=cache, weighting=weighting,
-                                  progress=kwargs.get("progress"), engine=engine)
+                                  progress=kwargs.get("progress"), engine=engine,
+                                  pixels=pixels, pixel_seed=pixel_seed)
         if not per_scene:
             problems = [merge(problems)]
         return fit_problems(problems, per_scene=per_scene, t_start=t0, engine=engine,
-                            **kwargs)
+                            pixels=pixels, pixel_seed=pixel_seed, **kwargs)
 
 
 def run_fit_buffers(
@@ -196,17 +244,26 @@ def fit_problems(
     echo: Any = print,
     t_start: float | None = None,
     engine: Any = None,
+    pixels: int | None = None,
+    pixel_seed: int = 0,
 ) -> list[dict[str, Any]]:
     """Solve (problems of equal shapes together under jax.vmap), then write per problem
     params.json, hdao_constants.hlsl, report.png and run.json: into `out`, or `out/<scene>/`
     with `per_scene` plus a summary table. `loss` (linear or srgb) is what the fit and the grid
     minimise; both errors are reported. Nothing is written for a failed fit. With an
-    `engine` (`fit.cluster.connect`) and `per_scene`, each vmapped group is one Ray task."""
+    `engine` (`fit.cluster.connect`) and `per_scene`, each vmapped group is one Ray task.
+
+    `pixels`: a per-view pixel budget (None: every counted pixel). The scan, the solves, the
+    polish, the standard errors and the grid then run on each view's sample (the problem's own
+    `samples`, else `sample_pixels` of its counted pixels with `pixel_seed`); the report gives
+    the error on the sample with its standard error, and the `mse_*` keys the full-image
+    errors where the reference covers every counted pixel (else the sample's estimates)."""
     t_start = time.perf_counter() if t_start is None else t_start
     if os.path.exists(out) and not os.path.isdir(out):
         raise ParameterError(f"out: {out} exists and is not a directory")
     for p in problems:
         check_fittable(p)
+    fitted_on = [fit_views(p, pixels, pixel_seed) for p in problems]
     if engine is None or not per_scene:  # the fit runs in this process
         check_memory([[_scored_pixels(t) for t in p.targets] for p in problems],
                      problems[0].targets[0].shape)
@@ -224,7 +281,7 @@ def fit_problems(
 
     _signals.stage("solve")
     solve_many = fit_many if engine is None or not per_scene else fit_many_on(engine)
-    results = solve_many([p.targets for p in problems], candidates, quality=quality,
+    results = solve_many(fitted_on, candidates, quality=quality,
                        solver=solver, loss=loss, progress=progress)
     failed = [f"{p.label} ({r.solver_result})"
               for p, r in zip(problems, results, strict=True) if not r.ok]
@@ -232,10 +289,10 @@ def fit_problems(
         raise RuntimeError(f"fit failed for {', '.join(failed)}; nothing was written")
     _signals.stage("report")
     written, summary, outputs, lines = [], [], [], []
-    for p, r in zip(problems, results, strict=True):
+    for p, r, views in zip(problems, results, fitted_on, strict=True):
         d = os.path.join(out, p.label) if per_scene else out
-        rep = _report(p, r, grid=grid, out=d, progress=progress, candidates=candidates,
-                      t_start=t_start)
+        rep = _report(p, r, views, grid=grid, out=d, progress=progress, candidates=candidates,
+                      t_start=t_start, budget=pixels, pixel_seed=pixel_seed)
         written.append(rep.params)
         summary.append((p.label, rep.params, rep.rows))
         outputs += rep.outputs
@@ -253,6 +310,37 @@ def fit_problems(
     for line in lines:
         echo(line)
     return written
+
+
+def fit_views(p: Problem, budget: int | None, seed: int = 0) -> list[Target]:
+    """The targets the fit runs on: each view on its pixel sample (drawn here, from its
+    counted pixels, where the problem has none yet), or the whole view where the sample is
+    every counted pixel (so an all-pixels fit stays what it was). Fills `p.samples`."""
+    if not p.samples:
+        p.samples = [sample_pixels(counted_pixels(t), budget, seed) for t in p.targets]
+    return [t if len(s) == s.pixels_total else sample_target(t, s.pixels)
+            for t, s in zip(p.targets, p.samples, strict=True)]
+
+
+def covers_image(t: Target) -> bool:
+    """The reference has AO at every counted pixel (an engine's buffers, a full render)."""
+    return bool(np.isfinite(np.asarray(t.ao)[counted_pixels(t)]).all())
+
+
+def sample_mse(targets: Sequence[Target], samples: Sequence[Any], params, kernel_scale,
+               quality: int) -> dict[str, float]:
+    """The full-image hard MSE (linear, sRGB) estimated from the sampled views, mean over
+    views, with standard errors (`fit.pixel_sample.estimate_mean`; 0 on a whole view)."""
+    out: dict[str, float] = {}
+    for key, loss in (("mse", "linear"), ("mse_srgb", "srgb")):
+        ests = [estimate_mean(s, sample_errors(t, params, kernel_scale, quality, loss))
+                if t.pixels is not None else None for t, s in zip(targets, samples, strict=True)]
+        whole = [np.mean(sample_errors(t, params, kernel_scale, quality, loss)[
+            np.asarray(t.counted)]) for t, e in zip(targets, ests, strict=True) if e is None]
+        n = len(targets)
+        out[key] = float(sum(e.value for e in ests if e is not None) + sum(whole)) / n
+        out[f"{key}_se"] = math.sqrt(sum(e.se**2 for e in ests if e is not None)) / n
+    return out
 
 
 def check_fittable(p: Problem) -> None:
@@ -326,7 +414,32 @@ class _Report:
     lines: list[str]
 
 
-def _report(p: Problem, r: FitResult, *, grid, out, progress, candidates, t_start) -> _Report:
+def _evaluate(p: Problem, views: Sequence[Target], params, ks, q):
+    """(hard AO images, metrics, sample estimates or None) of one parameter set: the metrics
+    over every counted pixel where the reference covers them all, else the mse keys are the
+    sample's estimates (and there is no SSIM); the estimates whenever the fit ran on samples."""
+    images, m = evaluate(p.targets, params, ks, q)
+    if all(t.pixels is None for t in views):
+        return images, m, None
+    est = sample_mse(views, p.samples, params, ks, q)
+    if not all(covers_image(t) for t in p.targets):
+        m = {"mse": est["mse"], "mse_srgb": est["mse_srgb"],
+             "psnr": 10.0 * math.log10(1.0 / est["mse"]) if est["mse"] > 0 else math.inf}
+    return images, m, est
+
+
+def _pixel_record(p: Problem, budget: int | None, seed: int) -> dict[str, Any]:
+    """The pixel budget's record (run.json, params.json's report): totals over views."""
+    return {"pixel_budget": "all" if budget is None else int(budget),
+            "pixels_fitted": int(sum(len(s) for s in p.samples)),
+            "pixels_total": int(sum(s.pixels_total for s in p.samples)),
+            "pixel_seed": int(seed), "pixel_segment": int(p.samples[0].segment),
+            "mse_of": ("image" if all(covers_image(t) for t in p.targets)
+                       else "sample estimate")}
+
+
+def _report(p: Problem, r: FitResult, views: Sequence[Target], *, grid, out, progress,
+            candidates, t_start, budget: int | None = None, pixel_seed: int = 0) -> _Report:
     from hdao_diff import save_params
     from hdao_diff.shaders import shader_texts
 
@@ -336,8 +449,9 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, candidates, t_star
     names = param_names(p.targets)
     default = {n: DEFAULTS[n] for n in names}
     ks, q = r.kernel_scale, r.quality
-    img_d, m_d = evaluate(p.targets, default, ks, q)
-    img_f, m_f = evaluate(p.targets, r.params, ks, q)
+    img_d, m_d, e_d = _evaluate(p, views, default, ks, q)
+    img_f, m_f, e_f = _evaluate(p, views, r.params, ks, q)
+    estimates = {"default": e_d, "fitted": e_f}
     rows = [
         {"method": "default", "params": default, **m_d},
         {"method": f"fitted ({r.solver})", "params": r.params, **m_f, "steps": r.steps,
@@ -345,8 +459,8 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, candidates, t_star
     ]
     g = None
     if grid:
-        g = grid_search(p.targets, ks, quality=q, loss=r.loss, progress=progress)
-        _, m_g = evaluate(p.targets, g.params, ks, q)
+        g = grid_search(views, ks, quality=q, loss=r.loss, progress=progress)
+        _, m_g, estimates["grid"] = _evaluate(p, views, g.params, ks, q)
         rows.append({"method": "grid", "params": g.params, **m_g,
                      "evaluations": g.evaluations, "seconds": g.seconds})
     rows.insert(2, stderr_row(r.params, r.stderr, r.undetermined))
@@ -373,12 +487,18 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, candidates, t_star
         params.update(mse_grid=m_g["mse"], mse_srgb_grid=m_g["mse_srgb"],
                       evaluations_grid=g.evaluations,
                       seconds_grid=g.seconds)
+    pixels = _pixel_record(p, budget, pixel_seed)
+    # mse_sample_fitted, mse_sample_fitted_se, mse_srgb_sample_fitted, ...
+    params["report"] = {**pixels, **{
+        f"{k.removesuffix('_se')}_sample_{method}{'_se' if k.endswith('_se') else ''}": v
+        for method, e in estimates.items() if e is not None for k, v in e.items()}}
     hlsl = hlsl_constants(params, p.scenes)
     run = {
         "scenes": list(p.scenes), "views": p.view_names, "quality": q, "solver": r.solver,
         "kernel_scale_candidates": [list(c) for c in candidates], "searched": r.searched,
         "stages": [vars(s) for s in r.stages], "mse_views_fitted": r.mse_views,
         "renders": list(p.renders),
+        "pixels": {**pixels, "views": [s.record() for s in p.samples]},
         "seconds_total": time.perf_counter() - t_start,
     }
     title = f"HDAO fit: {', '.join(p.scenes)}  quality {q}  kernel scale {ks[0]:g}"
@@ -404,6 +524,13 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, candidates, t_star
         f"{out}/params.json, hdao_constants.hlsl, report.png",
         hlsl,
     ]
+    if e_f is not None:
+        on = ", ".join(f"{e['mse']:.6f} +- {e['mse_se']:.2g} ({m})"
+                       for m, e in estimates.items() if e is not None)
+        lines.insert(4, f"pixel budget {pixels['pixel_budget']} a view: fitted on "
+                     f"{pixels['pixels_fitted']} of {pixels['pixels_total']} pixels (seed "
+                     f"{pixel_seed}); hard MSE on the sample {on}; the MSE above is the "
+                     f"{'full image' if pixels['mse_of'] == 'image' else 'sample estimate'}")
     return _Report(params, rows, outputs, lines)
 
 

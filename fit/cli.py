@@ -201,6 +201,13 @@ def _seed(text: str) -> int:
     return _int_in(*SEED_RANGE)(text)
 
 
+def _pixels(text: str) -> int | None:
+    """``all`` (None: every pixel) or a per-view pixel budget."""
+    from ._options import PIXELS_RANGE
+
+    return None if text.strip().lower() == "all" else _int_in(*PIXELS_RANGE)(text)
+
+
 def _views(text: str) -> int:
     from ._options import MAX_VIEWS
 
@@ -350,6 +357,7 @@ def _channels(text: str) -> tuple[str, str, str]:
 
 def fit_parser() -> argparse.ArgumentParser:
     from ._options import (
+        DEFAULT_PIXELS,
         DEFAULT_RESOLUTION,
         DEFAULT_SPP,
         FOV_RANGE,
@@ -436,6 +444,14 @@ def fit_parser() -> argparse.ArgumentParser:
                    help="what the fit and the grid minimise: linear (MSE of AO) or srgb (MSE "
                    "after the sRGB transfer, as XeGTAO's auto-tune compares); the report "
                    "shows both (default %(default)s)")
+    f.add_argument("--pixels", type=_pixels, default=DEFAULT_PIXELS, metavar="N|all",
+                   help="pixel budget per view: the scan, the solves, the polish, the standard "
+                   "errors and the grid run on a seeded, stratified sample of N pixels of each "
+                   "view (rendered scenes trace ground-truth AO only there), and the report adds "
+                   "the error on the sample with its standard error; all: every pixel "
+                   f"(default {'all' if DEFAULT_PIXELS is None else DEFAULT_PIXELS})")
+    f.add_argument("--pixel-seed", type=_seed, default=0,
+                   help="seed of the pixel sample (default 0)")
     f.add_argument("--no-grid", action="store_true",
                    help="skip the grid-search baseline (the report then omits it)")
     f.add_argument("--out", default="out/fit",
@@ -478,6 +494,8 @@ def _fit(args: argparse.Namespace) -> None:
         grid=not args.no_grid,
         out=args.out,
         progress=False if args.no_progress else None,
+        pixels=args.pixels,
+        pixel_seed=args.pixel_seed,
     )
     if args.depth or args.reference:
         channels = {k: getattr(args, k) for k in (

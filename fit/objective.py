@@ -64,6 +64,10 @@ class Target(eqx.Module):
     ao: ground-truth AO. weight: per-pixel residual weight (0 on sky and masked pixels).
     normals: (3, H, W) or None. mask: bool (H, W), True where HDAO applies, or None.
     effects: the declared effects (static: part of the compiled structure).
+    pixels: None (ao and weight are (H, W) images), or a pixel budget's sample
+    (`sample_target`): (N,) int32 flat indices ``row * W + col``, ao and weight then (N,) at
+    those pixels; z, normals and mask stay whole (each pixel gathers its neighbours), and every
+    evaluation of the op returns the AO at the sample only.
     """
 
     z: Any
@@ -72,6 +76,7 @@ class Target(eqx.Module):
     normals: Any = None
     mask: Any = None
     effects: Effects = eqx.field(static=True, default=Effects())
+    pixels: Any = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -94,7 +99,8 @@ def stack_targets(groups: Sequence[Sequence[Target]]) -> list[Target]:
 
 def stackable(groups: Sequence[Sequence[Target]]) -> bool:
     """True when every problem has the same views' shapes and effects (so one vmap serves)."""
-    sig = lambda g: [(t.shape, t.effects, t.normals is None, t.mask is None) for t in g]
+    sig = lambda g: [(t.shape, t.effects, t.normals is None, t.mask is None,
+                      None if t.pixels is None else len(t.pixels)) for t in g]
     return len({repr(sig(g)) for g in groups}) == 1
 
 
@@ -141,6 +147,21 @@ def target_from_gbuffer(
         mask=mask,
         effects=effects,
     )
+
+
+def counted_pixels(t: Target) -> np.ndarray:
+    """(H, W) bool: the pixels a whole-image target's error is measured on (and a pixel budget
+    may draw)."""
+    return np.asarray(t.weight) > 0
+
+
+def sample_target(t: Target, pixels: Any) -> Target:
+    """The target on a pixel sample: ao and weight at the (N,) sorted flat indices `pixels`
+    (all counted), the depth, normals and mask whole; see `Target`."""
+    idx = np.asarray(pixels, np.int64)
+    take = lambda a: np.ascontiguousarray(np.asarray(a).reshape(-1)[idx])
+    return Target(z=t.z, ao=take(t.ao), weight=take(t.weight), normals=t.normals, mask=t.mask,
+                  effects=t.effects, pixels=idx.astype(np.int32))
 
 
 def param_names(targets: Sequence[Target]) -> tuple[str, ...]:
@@ -195,8 +216,9 @@ def view_ao(
     temperature: Any = None,
     kernel: str | None = None,
 ) -> jax.Array:
-    """HDAO of one target with its declared effects only (JAX, unbatched); `kernel` as
-    `hdao_diff.jax.hdao` takes it (None: its own choice)."""
+    """HDAO of one target with its declared effects only (JAX, unbatched): (H, W), or (N,) at
+    a sampled target's pixels; `kernel` as `hdao_diff.jax.hdao` takes it (None: its own
+    choice)."""
     kw: dict[str, Any] = {}
     if t.effects.normals:
         kw.update(
@@ -208,6 +230,8 @@ def view_ao(
         kw["mask"] = t.mask
     if kernel is not None:
         kw["kernel"] = kernel
+    if t.pixels is not None:
+        kw["pixels"] = t.pixels
     return hdj.hdao(
         t.z,
         params["reject_radius"],
@@ -247,6 +271,14 @@ def residuals(
         err = encode(ao, loss) - encode(t.ao, loss)
         out.append((err * jnp.sqrt(t.weight) * scale).reshape(-1))
     return jnp.concatenate(out)
+
+
+def sample_errors(t: Target, params: Mapping[str, Any], kernel_scale: tuple[float, float],
+                  quality: int, loss: str = "linear") -> np.ndarray:
+    """Hard-mode squared errors in `loss` at a sampled target's pixels, (N,) float64 (what
+    `fit.pixel_sample.estimate_mean` turns into a full-image MSE and its standard error)."""
+    ao = np.asarray(view_ao(t, params, kernel_scale, quality, None), np.float64)
+    return (encode(ao, loss, np) - encode(np.asarray(t.ao, np.float64), loss, np)) ** 2
 
 
 def hard_mse(
