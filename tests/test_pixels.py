@@ -262,3 +262,85 @@ def test_bad_pixels_jax(hdj, case):
             run(bad.astype(np.int32)).block_until_ready()
     with pytest.raises(ShapeError, match="^pixels: expected a JAX or NumPy array"):
         hdj.hdao(z, pixels=list(_P))
+
+
+# --- the fit on a pixel budget ----------------------------------------------------------------
+
+FIT_KS = (1.5, 1.5)
+FIT_TRUE = {"reject_radius": 0.35, "accept_radius": 0.004, "intensity": 3.0}
+
+
+def _fit_target(h=96, w=128, noise=0.03):
+    """A noisy view whose AO HDAO made (so the optimum is known, though not an exact zero)."""
+    import hdao_diff.jax as hdj
+    from fit.objective import Target
+    from hdao_diff import Effects
+
+    z = scenes.add_sky(scenes.random_field(h, w, seed=5), "corner").astype(np.float32)
+    ao = np.asarray(hdj.hdao(z, **FIT_TRUE, quality=4, kernel_scale=FIT_KS), np.float32)
+    ao = np.clip(ao + np.random.default_rng(0).normal(0, noise, ao.shape), 0, 1)
+    return Target(z, ao.astype(np.float32), np.isfinite(z).astype(np.float32),
+                  effects=Effects())
+
+
+def test_sampled_target_scores_on_its_sample():
+    """The hard scorer of a sampled target is the MSE over the sample of the whole view's AO;
+    sky is never drawn."""
+    pytest.importorskip("optimistix")
+    from fit.baseline import hard_scorer
+    from fit.objective import counted_pixels, sample_target, view_ao
+    from fit.pixel_sample import sample_pixels
+
+    t = _fit_target(48, 64)
+    s = sample_pixels(counted_pixels(t), 700, seed=2)
+    assert len(s) == 700 and counted_pixels(t).reshape(-1)[s.pixels].all()
+    ts = sample_target(t, s.pixels)
+    rows = np.asarray([[0.3, 0.01, 2.0], [1.0, 0.002, 4.0]])
+    got = hard_scorer([ts], ("reject_radius", "accept_radius", "intensity"), FIT_KS, 4)(rows)
+    for row, e in zip(rows, got, strict=True):
+        p = dict(zip(("reject_radius", "accept_radius", "intensity"), row, strict=True))
+        full = np.asarray(view_ao(t, p, FIT_KS, 4), np.float64).reshape(-1)[s.pixels]
+        want = np.mean((full - np.asarray(t.ao, np.float64).reshape(-1)[s.pixels]) ** 2)
+        assert e == pytest.approx(want, rel=1e-5)
+
+
+@pytest.mark.slow
+def test_budgeted_fit_within_the_full_fit(tmp_path):
+    """A fit on a quarter of the pixels: its full-image hard MSE within 1.002x of the all-pixels
+    fit's, the sample recorded in run.json and params.json's report, and a rerun identical."""
+    pytest.importorskip("optimistix")
+    import json
+
+    from fit.app import fit_targets
+    from hdao_diff._params_file import load_report
+
+    t = _fit_target()
+
+    def run(name, pixels):
+        return fit_targets([t], [None], [{}], scenes=["synthetic"], kernel_scale=FIT_KS,
+                           grid=False, out=str(tmp_path / name), progress=False,
+                           echo=lambda *_: None, pixels=pixels)
+
+    full, part, again = run("all", None), run("part", 3000), run("again", 3000)
+    assert part["mse_fitted"] <= 1.002 * full["mse_fitted"], (part, full)
+    rep = load_report(tmp_path / "part" / "params.json")
+    total = int(np.isfinite(t.z).sum())
+    assert (rep["pixels_fitted"], rep["pixels_total"], rep["pixel_seed"]) == (3000, total, 0)
+    assert rep["mse_of"] == "image" and rep["mse_sample_fitted_se"] > 0
+    assert abs(rep["mse_sample_fitted"] - part["mse_fitted"]) < 4 * rep["mse_sample_fitted_se"]
+    views = json.loads((tmp_path / "part" / "run.json").read_text())["pixels"]["views"]
+    assert views == [{"pixels_fitted": 3000, "pixels_total": total, "seed": 0, "segment": 16}]
+    assert load_report(tmp_path / "all" / "params.json")["pixels_fitted"] == total
+    strip = lambda p: {k: v for k, v in p.items() if k not in ("seconds", "report")}
+    assert strip(again) == strip(part)
+
+
+def test_cli_pixels_argument():
+    from fit.cli import fit_parser
+
+    assert fit_parser().parse_args(["--pixels", "all"]).pixels is None
+    assert fit_parser().parse_args(["--pixels", "25000"]).pixels == 25000
+    for bad in ("0", "-5", "1.5", "many"):
+        with pytest.raises(SystemExit) as exc:
+            fit_parser().parse_args(["--pixels", bad])
+        assert exc.value.code == 2
