@@ -135,8 +135,12 @@ def target_from_gbuffer(
         normals = np.ascontiguousarray(gb.normals, np.float32)
     w = counted.astype(np.float32)
     if weighting == "inverse_variance":
-        w = w / (np.asarray(gb.ao_var, np.float32) + np.float32(var_floor))
-        w = w / max(float(w[counted].mean()), 1e-30) if counted.any() else w
+        # AO traced at a pixel sample only (NaN elsewhere): weighted there, normalised over
+        # the traced pixels; the others keep weight 1 (counted, never fitted)
+        var = np.asarray(gb.ao_var, np.float32)
+        traced = counted & np.isfinite(var)
+        w = np.where(traced, w / (np.where(traced, var, 0) + np.float32(var_floor)), w)
+        w = np.where(traced, w / max(float(w[traced].mean()), 1e-30), w) if traced.any() else w
     if not counted.any():
         raise ParameterError(f"{name}: no valid, unmasked pixel to fit")
     return Target(
