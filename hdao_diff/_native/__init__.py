@@ -18,6 +18,12 @@ that pass framework tensors' data pointers. The functions below take NumPy array
 Arrays are batched: z (B, H, W), normals (B, 3, H, W), mask (B, H, W) bool, params (B, 6) in
 `PARAM_ORDER`; a batch stride of 0 (np.broadcast_to) shares an operand across the batch without
 a copy. Tangents are (B, K, ...) (t_params (B, K, 6)); outputs are dense and fully batched.
+
+Each of the three takes `pixels=`: flat output-pixel indices row * W + col (1-D int64, strictly
+increasing), the same for every batch item. The kernel then evaluates those pixels only: the
+per-pixel arrays (H, W) of ao, res, t_ao and vjp's g become (N,), in the order of `pixels`, with
+the bits of the whole image's there; vjp's gradients stay whole images, those of the whole
+image's VJP with a zero cotangent elsewhere.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import numpy as np
 
 from .._effects import Effects
 from .._errors import DTypeError, HDAOError, ParameterError, ShapeError
+from .._frontend import check_pixel_values
 from .._params import ACCEPT_FLOOR, ANGLE_FLOOR, GATE_CENTRE, PARAM_NAMES
 from .._pattern import LANES, NORMAL_PAIRS, Recipe
 
@@ -94,6 +101,9 @@ class Config(ctypes.Structure):
         ("has_mask", ctypes.c_int32),
         ("soft", ctypes.c_int32),
         ("n_threads", ctypes.c_int32),
+        ("has_pixels", ctypes.c_int32),
+        ("n_pixels", ctypes.c_int64),
+        ("pixels", _P),
     ]
 
 
@@ -337,28 +347,59 @@ def _suffix(dt) -> str:
     return "f64" if dt == np.float64 else "f32"
 
 
-def forward(cfg: NativeConfig, z, params, normals=None, mask=None, residual: bool = False):
+def pixel_config(cfg: NativeConfig, pixels) -> tuple[Any, int, np.ndarray | None]:
+    """(config reference, pixels per output plane, index array kept alive for the call) for
+    `pixels`: None (every pixel), or flat indices row * W + col checked here (DTypeError,
+    ShapeError, ParameterError naming `pixels`) and set on a copy of the config."""
+    if pixels is None:
+        return cfg.ref, cfg.h * cfg.w, None
+    p = np.asarray(pixels)
+    if p.dtype.kind not in "iu":
+        raise DTypeError(f"pixels: expected integer flat indices row * W + col, got {p.dtype}")
+    if p.ndim != 1:
+        raise ShapeError(f"pixels: expected a 1-D array of flat indices row * W + col, got shape "
+                         f"{p.shape}")
+    if p.dtype.kind == "u" and p.size and p.max() > np.iinfo(np.int64).max:
+        raise ParameterError(f"pixels: expected flat indices in [0, {cfg.h * cfg.w}) (H * W)")
+    p = np.ascontiguousarray(p, dtype=np.int64)
+    check_pixel_values(p, cfg.h * cfg.w)
+    struct = Config.from_buffer_copy(cfg.struct)
+    struct.has_pixels, struct.n_pixels, struct.pixels = 1, p.size, p.ctypes.data
+    return ctypes.byref(struct), p.size, p
+
+
+def _plane(cfg: NativeConfig, pixels) -> tuple[int, ...]:
+    """The shape of one per-pixel plane: (H, W), or (N,) at `pixels`."""
+    return (cfg.h, cfg.w) if pixels is None else (pixels.size,)
+
+
+def forward(cfg: NativeConfig, z, params, normals=None, mask=None, residual: bool = False,
+            pixels=None):
     """AO (B, H, W) of prepared camera Z (B, H, W) (+inf sky); with residual=True also the
-    residual (B, 2, H, W) that `vjp` can reuse (res=) instead of recomputing the forward."""
+    residual (B, 2, H, W) that `vjp` can reuse (res=) instead of recomputing the forward. With
+    `pixels` (N,): ao (B, N) and res (B, 2, N) at those pixels."""
     lib = load()
     dt, b, (z, n, m, p), s = _operands(cfg, z, params, normals, mask)
-    ao = np.empty((b, cfg.h, cfg.w), dtype=dt)
+    ref, _, px = pixel_config(cfg, pixels)
+    plane = _plane(cfg, px)
+    ao = np.empty((b, *plane), dtype=dt)
     if residual:
-        res = np.empty((b, 2, cfg.h, cfg.w), dtype=dt)
+        res = np.empty((b, 2, *plane), dtype=dt)
         check(lib, getattr(lib, f"hdao_forward_res_{_suffix(dt)}")(
-            cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(ao), _ptr(res)))
+            ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(ao), _ptr(res)))
         return ao, res
     check(lib, getattr(lib, f"hdao_forward_{_suffix(dt)}")(
-        cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(ao)))
+        ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(ao)))
     return ao
 
 
 def jvp(cfg: NativeConfig, z, params, t_z=None, t_normals=None, t_params=None, normals=None,
-        mask=None, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        mask=None, k: int | None = None, pixels=None) -> tuple[np.ndarray, np.ndarray]:
     """(ao (B, H, W), t_ao (B, K, H, W)) for K tangents of z, normals and the parameters
-    (absent ones zero)."""
+    (absent ones zero); (B, N) and (B, K, N) at `pixels` (N,)."""
     lib = load()
     dt, b, (z, n, m, p), s = _operands(cfg, z, params, normals, mask)
+    ref, _, px = pixel_config(cfg, pixels)
     if k is None:
         given = [a for a in (t_z, t_normals, t_params) if a is not None]
         if not given:
@@ -371,23 +412,26 @@ def jvp(cfg: NativeConfig, z, params, t_z=None, t_normals=None, t_params=None, n
     if t_params is None:
         t_params = np.broadcast_to(np.zeros((k, NPARAM), dtype=dt), (b, k, NPARAM))
     tp, stp = _batched("t_params", t_params, (k, NPARAM), dt, b)
-    ao = np.empty((b, h, w), dtype=dt)
-    t_ao = np.empty((b, k, h, w), dtype=dt)
+    ao = np.empty((b, *_plane(cfg, px)), dtype=dt)
+    t_ao = np.empty((b, k, *_plane(cfg, px)), dtype=dt)
     check(lib, getattr(lib, f"hdao_jvp_{_suffix(dt)}")(
-        cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), k, Strides(stz, stn, 0, stp),
+        ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), k, Strides(stz, stn, 0, stp),
         _ptr(tz), _ptr(tn), _ptr(tp), _ptr(ao), _ptr(t_ao)))
     return ao, t_ao
 
 
 def vjp(cfg: NativeConfig, z, params, g, normals=None, mask=None, need_z: bool = True,
-        need_normals: bool = True, need_params: bool = True, res=None):
+        need_normals: bool = True, need_params: bool = True, res=None, pixels=None):
     """(g_z (B, H, W), g_normals (B, 3, H, W), g_params (B, 6)) for the cotangent g (B, H, W);
     None for an output not needed (g_normals None without normals). res: the forward's
-    residual for the same inputs (`forward(..., residual=True)`), or None to recompute it."""
+    residual for the same inputs (`forward(..., residual=True)`), or None to recompute it.
+    With `pixels` (N,): g (B, N) and res (B, 2, N) at those pixels, the gradients whole."""
     lib = load()
     dt, b, (z, n, m, p), s = _operands(cfg, z, params, normals, mask)
+    ref, _, px = pixel_config(cfg, pixels)
     h, w = cfg.h, cfg.w
-    g = np.ascontiguousarray(np.broadcast_to(np.asarray(g, dtype=dt), (b, h, w)))
+    plane = _plane(cfg, px)
+    g = np.ascontiguousarray(np.broadcast_to(np.asarray(g, dtype=dt), (b, *plane)))
     if np.asarray(g).dtype != dt:
         raise DTypeError(f"g: expected {np.dtype(dt).name}")
     gz = np.empty((b, h, w), dtype=dt) if need_z else None
@@ -395,16 +439,16 @@ def vjp(cfg: NativeConfig, z, params, g, normals=None, mask=None, need_z: bool =
     gp = np.empty((b, NPARAM), dtype=dt) if need_params else None
     if res is not None:
         res = np.asarray(res)
-        if res.dtype != dt or res.shape != (b, 2, h, w):
-            raise ShapeError(f"res: expected {np.dtype(dt).name} (B, 2, H, W) = {(b, 2, h, w)}, "
-                             f"got {res.dtype} {res.shape}")
+        if res.dtype != dt or res.shape != (b, 2, *plane):
+            raise ShapeError(f"res: expected {np.dtype(dt).name} (B, 2, H, W) ((B, 2, N) at "
+                             f"pixels) = {(b, 2, *plane)}, got {res.dtype} {res.shape}")
         res = np.ascontiguousarray(res)
         check(lib, getattr(lib, f"hdao_vjp_res_{_suffix(dt)}")(
-            cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(res), _ptr(g), _ptr(gz),
+            ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(res), _ptr(g), _ptr(gz),
             _ptr(gn), _ptr(gp)))
         return gz, gn, gp
     check(lib, getattr(lib, f"hdao_vjp_{_suffix(dt)}")(
-        cfg.ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(g), _ptr(gz), _ptr(gn),
+        ref, b, s, _ptr(z), _ptr(n), _ptr(m), _ptr(p), _ptr(g), _ptr(gz), _ptr(gn),
         _ptr(gp)))
     return gz, gn, gp
 

@@ -99,6 +99,28 @@ int32_t check_elements(const char* what, int64_t batch, int64_t per_item) {
   return HDAO_OK;
 }
 
+// The pixel subset: flat indices in [0, h * w), strictly increasing (so N <= h * w).
+int32_t check_pixels(const hdao_config* c) {
+  if (!c->has_pixels) return HDAO_OK;
+  const int64_t hw = int64_t{c->h} * c->w, n = c->n_pixels;
+  if (n < 0 || n > hw)
+    return fail(HDAO_ERR_ARGUMENT,
+                "pixels: expected 0.." + str(hw) + " indices (at most h * w), got " + str(n));
+  if (n > 0 && !c->pixels) return fail(HDAO_ERR_INTERNAL, "pixels: NULL");
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t p = c->pixels[i];
+    if (p < 0 || p >= hw)
+      return fail(HDAO_ERR_ARGUMENT, "pixels: expected flat indices row * w + col in [0, " +
+                                         str(hw) + "), got " + str(p) + " at position " + str(i));
+    if (i > 0 && p <= c->pixels[i - 1])
+      return fail(HDAO_ERR_ARGUMENT,
+                  "pixels: expected strictly increasing indices (sorted, "
+                  "unique), got " +
+                      str(p) + " after " + str(c->pixels[i - 1]) + " at position " + str(i));
+  }
+  return HDAO_OK;
+}
+
 int32_t check(const hdao_config* c, int64_t batch, const hdao_strides& s, const void* z,
               const void* normals, const void* mask, const void* params) {
   if (int32_t e = check_environment(c && c->n_threads <= 0)) return e;
@@ -131,7 +153,7 @@ int32_t check(const hdao_config* c, int64_t batch, const hdao_strides& s, const 
     return fail(HDAO_ERR_INTERNAL, "normals: NULL although config.has_normals is 1");
   if (c->has_mask && !mask)
     return fail(HDAO_ERR_INTERNAL, "mask: NULL although config.has_mask is 1");
-  return HDAO_OK;
+  return check_pixels(c);
 }
 
 int threads(const hdao_config* c) {

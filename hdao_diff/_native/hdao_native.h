@@ -6,6 +6,14 @@
 // (in elements) is given per operand, 0 meaning "shared by every batch item" (vmap of some
 // operands only, without copies). Outputs are always dense and fully batched.
 //
+// Pixel subsets: with config.has_pixels, every mode evaluates the output pixels config.pixels
+// only (the same N for every batch item; the inputs stay whole, since each pixel reads its
+// neighbours). Per-pixel arrays (H, W) of the outputs, of the residual and of the VJP's
+// cotangent are then (N,), in the order of `pixels`; the VJP's gradients stay (H, W) and
+// (3, H, W). The values have the bits of the whole image's at those pixels, and the VJP's those
+// of the whole image's VJP with a zero cotangent elsewhere (up to the sign of a zero). `pixels`
+// out of [0, h * w) or not strictly increasing is HDAO_ERR_ARGUMENT.
+//
 // Parameters per batch item: HDAO_NPARAM values in this order (the Python PARAM_NAMES order,
 // then the temperature, ignored in hard mode).
 //
@@ -47,6 +55,9 @@ typedef struct {
   int32_t has_mask;             // 0/1
   int32_t soft;                 // 0: hard (exact shader), 1: soft (temperature in params)
   int32_t n_threads;            // <= 0: the pool's default (HDAO_NUM_THREADS or the cores)
+  int32_t has_pixels;           // 0: every pixel; 1: the output pixels `pixels` only
+  int64_t n_pixels;             // N, with has_pixels
+  const int64_t* pixels;        // (N,): flat indices row * w + col, strictly increasing
 } hdao_config;
 
 // Batch strides, in elements, of every input operand (0 = shared across the batch).

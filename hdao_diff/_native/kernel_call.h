@@ -47,13 +47,36 @@ HDAO_INLINE Cols interior(int dx, int W) {
 
 template <bool C> struct Clamped { static constexpr bool value = C; };
 
-// f(Clamped<true>, 0, lo), f(Clamped<false>, lo, hi), f(Clamped<true>, hi, W): every column
-// loop of one sample, its index clamps only where the sample or its twin leaves the image.
-template <class F> HDAO_INLINE void for_columns(Cols c, int W, F&& f) {
-  f(Clamped<true>(), 0, c.lo);
-  f(Clamped<false>(), c.lo, c.hi);
-  f(Clamped<true>(), c.hi, W);
+// f(Clamped<true>, 0, lo), f(Clamped<false>, lo, hi), f(Clamped<true>, hi, W), each cut to the
+// columns `range` and skipped when empty: every column loop of one sample over a window of a
+// row, its index clamps only where the sample or its twin leaves the image.
+template <class F> HDAO_INLINE void for_columns(Cols c, int W, Cols range, F&& f) {
+  auto part = [&](auto clamp, int j0, int j1) {
+    j0 = max_(j0, range.lo), j1 = min_(j1, range.hi);
+    if (j0 < j1) f(clamp, j0, j1);
+  };
+  part(Clamped<true>(), 0, c.lo);
+  part(Clamped<false>(), c.lo, c.hi);
+  part(Clamped<true>(), c.hi, W);
 }
+
+// ---------------------------------------------------------------------------------------------
+// The evaluated pixels: per row, windows of consecutive columns (the whole row, or the runs of
+// a pixel subset), in increasing column order, so that every loop over a row's pixels, and the
+// order in which the VJP scatters their terms, is the whole image's with the other pixels left
+// out.
+
+struct Window {
+  Cols cols;    // columns [lo, hi) of the row
+  int64_t out;  // the output index of column j is out + j (per output plane of an item)
+};
+
+struct RowWindows {
+  const Window *first, *last;
+  HDAO_INLINE const Window* begin() const { return first; }
+  HDAO_INLINE const Window* end() const { return last; }
+  HDAO_INLINE bool empty() const { return first == last; }
+};
 
 // The column of sample offset dx from column j: clamped (CLAMP) or direct.
 template <bool CLAMP> HDAO_INLINE int column(int j, int dx, int W) {
@@ -147,6 +170,11 @@ template <class T> struct Call {
   int sample_reach;  // the largest |dy| of a sample
   int tile;          // rows per tile
   int64_t n_tiles;
+  // the evaluated pixels: row i's windows are windows[row_start[i] .. row_start[i + 1])
+  bool subset;               // c->pixels only (else every pixel)
+  int64_t n_out;             // outputs per item and plane: the subset's pixels, or H * W
+  const Window* windows;     // ascending (row, column)
+  const int64_t* row_start;  // (H + 1)
   // the batch item's inputs and parameters
   Item<T> item;
   bool unit_normals;  // recompute the unit normals (not shared with the previous item)
@@ -266,13 +294,72 @@ struct Setup {
   void* planes = nullptr;
   void* scratch = nullptr;
   double* parts = nullptr;
+  Window* windows = nullptr;
+  int64_t* row_start = nullptr;
   ~Setup() {
     free(samples);
     free(planes);
     free(scratch);
     free(parts);
+    free(windows);
+    free(row_start);
   }
 };
+
+// The windows of every row (`Window`): each whole row, or the runs of consecutive indices in one
+// row of c->pixels (strictly increasing and in range: hdao_native.h's checks). Returns false
+// when out of memory.
+template <class T> bool set_windows(Call<T>& k, Setup& su, const hdao_config* c) {
+  const int64_t W = k.W;
+  k.subset = c->has_pixels != 0;
+  k.n_out = k.subset ? c->n_pixels : k.HW;
+  const int64_t* px = c->pixels;
+  int64_t runs = k.H;
+  if (k.subset) {
+    runs = 0;
+    for (int64_t n = 0; n < k.n_out; ++n)
+      runs += n == 0 || px[n] != px[n - 1] + 1 || px[n] % W == 0;
+  }
+  su.windows = (Window*)malloc(sizeof(Window) * (size_t)max_<int64_t>(runs, 1));
+  su.row_start = (int64_t*)malloc(sizeof(int64_t) * (size_t)(k.H + 1));
+  if (!su.windows || !su.row_start) return false;
+  k.windows = su.windows, k.row_start = su.row_start;
+  if (!k.subset) {
+    for (int i = 0; i <= k.H; ++i) su.row_start[i] = i;
+    for (int i = 0; i < k.H; ++i) su.windows[i] = {{0, k.W}, (int64_t)i * W};
+    return true;
+  }
+  int64_t at = -1;  // the current window
+  int row = 0;      // rows before `row` have their start
+  su.row_start[0] = 0;
+  for (int64_t n = 0; n < k.n_out; ++n) {
+    const int i = (int)(px[n] / W), j = (int)(px[n] % W);
+    if (at >= 0 && px[n] == px[n - 1] + 1 && j != 0) {
+      su.windows[at].cols.hi = j + 1;
+      continue;
+    }
+    while (row < i) su.row_start[++row] = at + 1;
+    su.windows[++at] = {{j, j + 1}, n - j};
+  }
+  while (row < k.H) su.row_start[++row] = at + 1;
+  return true;
+}
+
+template <class T> HDAO_INLINE RowWindows row_windows(const Call<T>& k, int i) {
+  return {k.windows + k.row_start[i], k.windows + k.row_start[i + 1]};
+}
+
+// Zeroes the evaluated pixels of rows [r0, r1) of a tile-shaped array (row i at (i - r0) * W).
+template <class T> void zero_tile(const Call<T>& k, T* a, int r0, int r1) {
+  if (!k.subset) {
+    memset(a, 0, sizeof(T) * (size_t)(r1 - r0) * k.W);
+    return;
+  }
+  for (int i = r0; i < r1; ++i)
+    for (const Window& win : row_windows(k, i))
+      memset(a + (int64_t)(i - r0) * k.W + win.cols.lo, 0,
+             sizeof(T) * (size_t)(win.cols.hi - win.cols.lo));
+}
 
 // Returns false when out of memory.
 template <class T>
@@ -313,7 +400,7 @@ bool setup(Call<T>& k, Setup& su, const hdao_config* c, int n_threads, int64_t n
   if (!su.scratch || !su.parts) return false;
   k.scratch = (T*)su.scratch;
   k.parts = su.parts;
-  return true;
+  return set_windows(k, su, c);
 }
 
 // The batch item b's inputs and derived parameters, or the status that rejects them.

@@ -15,15 +15,17 @@ template <class T> void forward_task(void* ctx, int64_t t, int slot) {
   for (int i = tr.r0; i < tr.r1; ++i) {
     const int64_t o = (int64_t)i * k.W;
     const T* occr = R.occ_tile + (int64_t)(i - tr.r0) * k.W;
-    for (int j = 0; j < k.W; ++j) {
-      T occ = occr[j];
-      const T G = k.normals ? gate_at(k, i, j).G : T(1);
-      if (k.res) k.res[o + j] = occ, k.res[k.HW + o + j] = G;
-      if (k.normals) occ = occ * G;
-      const T x = occ * k.item.scale;
-      const T ao = T(1) - clamp_(x, T(0), T(1));
-      k.ao[o + j] = keep_at(k, o + j) ? ao : T(1);
-    }
+    for (const Window& win : row_windows(k, i))
+      for (int j = win.cols.lo; j < win.cols.hi; ++j) {
+        const int64_t out = win.out + j;
+        T occ = occr[j];
+        const T G = k.normals ? gate_at(k, i, j).G : T(1);
+        if (k.res) k.res[out] = occ, k.res[k.n_out + out] = G;
+        if (k.normals) occ = occ * G;
+        const T x = occ * k.item.scale;
+        const T ao = T(1) - clamp_(x, T(0), T(1));
+        k.ao[out] = keep_at(k, o + j) ? ao : T(1);
+      }
   }
 }
 
@@ -45,8 +47,8 @@ template <class T> int32_t forward(HDAO_FORWARD_ARGS(T)) {
   for (int64_t b = 0; b < batch; ++b) {
     const int32_t st = set_item(k, b, s, z, n, m, p);
     if (st) return st;
-    k.ao = ao + b * k.HW;
-    k.res = res ? res + b * 2 * k.HW : nullptr;
+    k.ao = ao + b * k.n_out;
+    k.res = res ? res + b * 2 * k.n_out : nullptr;
     k.unit_normals = b == 0 || s.normals != 0;  // unit normals shared across the batch
     parallel_for(k.n_threads, k.n_tiles, prep_task<T>, &k);
     parallel_for(k.n_threads, k.n_tiles, forward_task<T>, &k);

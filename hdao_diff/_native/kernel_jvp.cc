@@ -27,21 +27,22 @@ template <class T> struct JvpPost {
       T* __restrict sum = R->tangent_sums + q * tw + (int64_t)(i - r0) * W;
       const T* a = base + q * HW + ra * W;
       const T* b = base + q * HW + rb * W;
-      for_columns(c, W, [&](auto clamp, int j0, int j1) {
-        constexpr bool CL = decltype(clamp)::value;
-        if (path == 0) {
-          // a sky sample's coefficient is 0 and its tangent is not used (it may be anything)
+      for (const Window& win : row_windows(*k, i))
+        for_columns(c, W, win.cols, [&](auto clamp, int j0, int j1) {
+          constexpr bool CL = decltype(clamp)::value;
+          if (path == 0) {
+            // a sky sample's coefficient is 0 and its tangent is not used (it may be anything)
 #pragma GCC ivdep
-          for (int j = j0; j < j1; ++j) {
-            const T ta = a[column<CL>(j, sm.dx, W)], tb = b[column<CL>(j, -sm.dx, W)];
-            sum[j] -= (cA[j] != T(0) ? cA[j] * ta : T(0)) + (cB[j] != T(0) ? cB[j] * tb : T(0));
+            for (int j = j0; j < j1; ++j) {
+              const T ta = a[column<CL>(j, sm.dx, W)], tb = b[column<CL>(j, -sm.dx, W)];
+              sum[j] -= (cA[j] != T(0) ? cA[j] * ta : T(0)) + (cB[j] != T(0) ? cB[j] * tb : T(0));
+            }
+          } else {
+#pragma GCC ivdep
+            for (int j = j0; j < j1; ++j)
+              sum[j] -= cA[j] * a[column<CL>(j, sm.dx, W)] + cB[j] * b[column<CL>(j, -sm.dx, W)];
           }
-        } else {
-#pragma GCC ivdep
-          for (int j = j0; j < j1; ++j)
-            sum[j] -= cA[j] * a[column<CL>(j, sm.dx, W)] + cB[j] * b[column<CL>(j, -sm.dx, W)];
-        }
-      });
+        });
     }
   }
 };
@@ -95,7 +96,8 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
   // The value with the same bits as the forward, and the derivative sums.
   if (k.soft) {
     JvpPost<T> post{&k, &R, tr.r0, k.tz != nullptr, k.t_zn != nullptr};
-    if (k.tz || k.t_zn) memset(R.tangent_sums, 0, sizeof(T) * k.n_tangents * tw);
+    if (k.tz || k.t_zn)
+      for (int q = 0; q < k.n_tangents; ++q) zero_tile(k, R.tangent_sums + q * tw, tr.r0, tr.r1);
     if (k.normals)
       grad_tile<T, true, true>(k, tr.r0, tr.r1, R, post);
     else
@@ -106,44 +108,46 @@ template <class T> void jvp_task(void* ctx, int64_t t, int slot) {
   const Sums<T> S = sums_at(k, R, 0);
   for (int i = tr.r0; i < tr.r1; ++i) {
     const int64_t o = (int64_t)i * W, ot = (int64_t)(i - tr.r0) * W;
-    for (int j = 0; j < W; ++j) {
-      const int64_t p = o + j, pt = ot + j;
-      const T occ = R.occ_tile[pt];
-      Gate<T> g;
-      T occt = occ;
-      if (k.normals) {
-        g = gate_at(k, i, j);
-        occt = occ * g.G;
-      }
-      const T x = occt * item.scale;
-      const bool keep = keep_at(k, p);
-      if (k.ao && k.write_ao) k.ao[p] = keep ? T(1) - clamp_(x, T(0), T(1)) : T(1);
-      const bool pass = keep && x >= T(0) && x <= T(1);
-      for (int q = 0; q < k.n_tangents; ++q) {
-        const T* tp = k.tp + q * HDAO_NPARAM;
-        T docc = T(0);
-        const T dns = tp[HDAO_NORMAL_SCALE];
-        if (k.soft) {
-          const T da = tp[HDAO_ACCEPT], dr = tp[HDAO_REJECT];
-          docc = (k.tz || k.t_zn) ? R.tangent_sums[q * tw + pt] : T(0);
-          if (k.tz && keep) docc += S.c[pt] * k.tz[q * HW + p];
-          docc += (-item.valley.ia * S.a[pt]) * da + (item.valley.ir * S.r[pt]) * dr +
-                  S.ia[pt] * item.ts.d_ia(da, dr) + S.ir[pt] * item.ts.d_ir(dr);
-          if (k.normals) {
-            T dznc = k.unit_n[2 * HW + p] * dns;
-            if (k.t_zn) dznc += k.t_zn[q * HW + p];
-            docc += S.cn[pt] * dznc - S.nz[pt] * dns;
-          }
-        }
-        T docct = docc;
+    for (const Window& win : row_windows(k, i)) {
+      for (int j = win.cols.lo; j < win.cols.hi; ++j) {
+        const int64_t p = o + j, pt = ot + j, out = win.out + j;
+        const T occ = R.occ_tile[pt];
+        Gate<T> g;
+        T occt = occ;
         if (k.normals) {
-          const T daa = tp[HDAO_ACCEPT_ANGLE];
-          T dG = g.dG_daa * daa + g.dG_diang * item.ts.d_iang(daa);
-          if (k.tn) dG = add_gate_tangent(k, g, k.tn + q * 3 * HW, dG);
-          docct = docc * g.G + occ * dG;
+          g = gate_at(k, i, j);
+          occt = occ * g.G;
         }
-        const T dx = docct * item.scale + occt * (tp[HDAO_INTENSITY] / (T)k.c->norm);
-        k.tao[(int64_t)q * HW + p] = pass ? -dx : T(0);
+        const T x = occt * item.scale;
+        const bool keep = keep_at(k, p);
+        if (k.ao && k.write_ao) k.ao[out] = keep ? T(1) - clamp_(x, T(0), T(1)) : T(1);
+        const bool pass = keep && x >= T(0) && x <= T(1);
+        for (int q = 0; q < k.n_tangents; ++q) {
+          const T* tp = k.tp + q * HDAO_NPARAM;
+          T docc = T(0);
+          const T dns = tp[HDAO_NORMAL_SCALE];
+          if (k.soft) {
+            const T da = tp[HDAO_ACCEPT], dr = tp[HDAO_REJECT];
+            docc = (k.tz || k.t_zn) ? R.tangent_sums[q * tw + pt] : T(0);
+            if (k.tz && keep) docc += S.c[pt] * k.tz[q * HW + p];
+            docc += (-item.valley.ia * S.a[pt]) * da + (item.valley.ir * S.r[pt]) * dr +
+                    S.ia[pt] * item.ts.d_ia(da, dr) + S.ir[pt] * item.ts.d_ir(dr);
+            if (k.normals) {
+              T dznc = k.unit_n[2 * HW + p] * dns;
+              if (k.t_zn) dznc += k.t_zn[q * HW + p];
+              docc += S.cn[pt] * dznc - S.nz[pt] * dns;
+            }
+          }
+          T docct = docc;
+          if (k.normals) {
+            const T daa = tp[HDAO_ACCEPT_ANGLE];
+            T dG = g.dG_daa * daa + g.dG_diang * item.ts.d_iang(daa);
+            if (k.tn) dG = add_gate_tangent(k, g, k.tn + q * 3 * HW, dG);
+            docct = docc * g.G + occ * dG;
+          }
+          const T dx = docct * item.scale + occt * (tp[HDAO_INTENSITY] / (T)k.c->norm);
+          k.tao[(int64_t)q * k.n_out + out] = pass ? -dx : T(0);
+        }
       }
     }
   }
@@ -172,13 +176,13 @@ template <class T> int32_t jvp(HDAO_JVP_ARGS(T)) {
   for (int64_t b = 0; b < batch; ++b) {
     const int32_t st = set_item(k, b, s, z, n, m, p);
     if (st) return st;
-    k.ao = ao ? ao + b * k.HW : nullptr;
+    k.ao = ao ? ao + b * k.n_out : nullptr;
     for (int q0 = 0; q0 < (K > 0 ? K : 1); q0 += chunk) {
       k.n_tangents = (int)max_<int64_t>(min_<int64_t>(K - q0, chunk), 0);
       k.tz = t_z ? t_z + b * ts.z + (int64_t)q0 * k.HW : nullptr;
       k.tn = (t_n && normals) ? t_n + b * ts.normals + (int64_t)q0 * 3 * k.HW : nullptr;
       k.tp = t_p + b * ts.params + (int64_t)q0 * HDAO_NPARAM;
-      k.tao = t_ao + (b * K + q0) * k.HW;
+      k.tao = t_ao + (b * K + q0) * k.n_out;
       k.t_zn = t_zn;
       k.write_ao = q0 == 0;  // ao written once
       parallel_for(k.n_threads, k.n_tiles, jvp_prep_task<T>, &k);

@@ -70,16 +70,19 @@ HDAO_INLINE void value_cols(int j0, int j1, int dx, int W, const T* zc, const T*
 template <class T, bool SOFT, bool NORM>
 void value_row(const Call<T>& k, int i, const Scratch<T>& R) {
   const int W = k.W;
-  for (int j = 0; j < W; ++j) R.occ[j] = T(0);
+  const RowWindows rw = row_windows(k, i);
+  for (const Window& win : rw)
+    for (int j = win.cols.lo; j < win.cols.hi; ++j) R.occ[j] = T(0);
   const T* zc = k.z_plane + (int64_t)i * W;
   const T* nc = NORM ? k.zn + (int64_t)i * W : nullptr;
   for (int s = 0; s < k.n_samples; ++s) {
     const int dx = k.samples[s].dx;
     const SampleRows<T> q = sample_rows(k, i, k.samples[s]);
-    for_columns(q.c, W, [&](auto clamp, int j0, int j1) {
-      value_cols<T, SOFT, NORM, decltype(clamp)::value>(j0, j1, dx, W, zc, nc, q, R.occ,
-                                                        k.item.valley);
-    });
+    for (const Window& win : rw)
+      for_columns(q.c, W, win.cols, [&](auto clamp, int j0, int j1) {
+        value_cols<T, SOFT, NORM, decltype(clamp)::value>(j0, j1, dx, W, zc, nc, q, R.occ,
+                                                          k.item.valley);
+      });
   }
 }
 
@@ -130,20 +133,23 @@ HDAO_INLINE void grad_cols(int j0, int j1, int dx, int W, const T* zc, const T* 
 }
 
 // post(path, sample, row, ra, rb, cols, cA, cB) runs after each sample's columns (JVP
-// tangents, VJP scatter).
+// tangents, VJP scatter), over the row's windows.
 template <class T, bool NORM, class Post>
 void grad_row(const Call<T>& k, int i, const Sums<T>& S, const Scratch<T>& R, Post& post) {
   const int W = k.W;
+  const RowWindows rw = row_windows(k, i);
   T* zero[] = {S.c, S.cn, S.a, S.r, S.ia, S.ir, S.nz};
-  for (T* p : zero) memset(p, 0, sizeof(T) * W);
+  for (T* p : zero) zero_tile(k, p, i, i + 1);
   const T* zc = k.z_plane + (int64_t)i * W;
   const T* znc = NORM ? k.zn + (int64_t)i * W : nullptr;
   for (int s = 0; s < k.n_samples; ++s) {
     const Sample& sm = k.samples[s];
     const SampleRows<T> q = sample_rows(k, i, sm);
-    for_columns(q.c, W, [&](auto clamp, int j0, int j1) {
-      grad_cols<T, NORM, decltype(clamp)::value>(j0, j1, sm.dx, W, zc, znc, q, S, R, k.item.valley);
-    });
+    for (const Window& win : rw)
+      for_columns(q.c, W, win.cols, [&](auto clamp, int j0, int j1) {
+        grad_cols<T, NORM, decltype(clamp)::value>(j0, j1, sm.dx, W, zc, znc, q, S, R,
+                                                   k.item.valley);
+      });
     post(0, sm, i, q.ra, q.rb, q.c, R.cAz, R.cBz);
     if (NORM) post(1, sm, i, q.ra, q.rb, q.c, R.cAn, R.cBn);
   }
@@ -167,21 +173,38 @@ HDAO_INLINE void reflect_cols(int j0, int j1, int dx, int W, const T* zu, const 
   }
 }
 
-// Pass 1 of one sample and path: the exponentials of rows [u0, u1) into e1, e2 (row u - u0).
+// Pass 1 of one sample and path at the columns `cols` of row u, into e1, e2 (row u - u0).
 template <class T>
-void reflect_exps(const Call<T>& k, const T* src, int dx, int dy, int u0, int u1,
+void reflect_row(const Call<T>& k, const T* src, int dx, int dy, int u, int u0, Cols cols,
+                 const Scratch<T>& R) {
+  const int W = k.W;
+  const T* zu = src + (int64_t)u * W;
+  const T* za = src + (int64_t)clamp_index((int64_t)u + dy, k.H) * W;
+  T* e1 = R.e1 + (int64_t)(u - u0) * W;
+  T* e2 = R.e2 + (int64_t)(u - u0) * W;
+  for_columns(interior(dx, W), W, cols, [&](auto clamp, int j0, int j1) {
+    reflect_cols<T, decltype(clamp)::value>(j0, j1, dx, W, zu, za, e1, e2, k.item.valley);
+  });
+}
+
+// Pass 1 of one sample and path for the tile [r0, r1), whose texels' exponentials it reads
+// (the pixels' own and their B samples'): rows [u0, u1) whole, or of a pixel subset each
+// window and its B columns (one texel's exponentials are the same wherever they are read).
+template <class T>
+void reflect_exps(const Call<T>& k, const T* src, int dx, int dy, int r0, int r1, int u0, int u1,
                   const Scratch<T>& R) {
   const int W = k.W;
-  const Cols c = interior(dx, W);
-  for (int u = u0; u < u1; ++u) {
-    const T* zu = src + (int64_t)u * W;
-    const T* za = src + (int64_t)clamp_index((int64_t)u + dy, k.H) * W;
-    T* e1 = R.e1 + (int64_t)(u - u0) * W;
-    T* e2 = R.e2 + (int64_t)(u - u0) * W;
-    for_columns(c, W, [&](auto clamp, int j0, int j1) {
-      reflect_cols<T, decltype(clamp)::value>(j0, j1, dx, W, zu, za, e1, e2, k.item.valley);
-    });
+  if (!k.subset) {
+    for (int u = u0; u < u1; ++u) reflect_row(k, src, dx, dy, u, u0, {0, W}, R);
+    return;
   }
+  for (int i = r0; i < r1; ++i)
+    for (const Window& win : row_windows(k, i)) {
+      reflect_row(k, src, dx, dy, i, u0, win.cols, R);
+      const int64_t b = (int64_t)i - dy;
+      const Cols cb = {max_(win.cols.lo - dx, 0), min_(win.cols.hi - dx, W)};
+      if (b >= 0 && b < k.H) reflect_row(k, src, dx, dy, (int)b, u0, cb, R);
+    }
 }
 
 // Rows [u0, u1) a sample's pass 1 covers for the tile [r0, r1): its rows and its B rows.
@@ -239,8 +262,9 @@ template <class T, bool NORM, bool OCC, bool GRAD, class Post>
 void reflected_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post& post) {
   const int W = k.W, H = k.H;
   const int64_t tw = (int64_t)k.tile * W;
-  if (OCC) memset(R.occ_tile, 0, sizeof(T) * (int64_t)(r1 - r0) * W);
-  if (GRAD) memset(R.sums, 0, sizeof(T) * kSums * tw);
+  if (OCC) zero_tile(k, R.occ_tile, r0, r1);
+  if (GRAD)
+    for (int a = 0; a < kSums; ++a) zero_tile(k, R.sums + a * tw, r0, r1);
   const T* u = NORM ? k.unit_n + 2 * k.HW : nullptr;
   for (int s = 0; s < k.n_samples; ++s) {
     const Sample& sm = k.samples[s];
@@ -251,8 +275,10 @@ void reflected_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post&
     b_rows(r0, r1, dy, H, u0, u1);
     for (int path = 0; path < (NORM ? 2 : 1); ++path) {
       const T* src = path ? k.zn : k.z_plane;
-      reflect_exps(k, src, dx, dy, u0, u1, R);
+      reflect_exps(k, src, dx, dy, r0, r1, u0, u1, R);
       for (int i = r0; i < r1; ++i) {
+        const RowWindows rw = row_windows(k, i);
+        if (rw.empty()) continue;
         const int64_t rbr = (int64_t)i - dy;
         const bool refl = rbr >= 0 && rbr < H;
         const int64_t ra = clamp_index((int64_t)i + dy, H), rb = clamp_index(rbr, H);
@@ -266,15 +292,16 @@ void reflected_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post&
         q.S = sums_at(k, R, off);
         auto row = [&](auto path1) {
           constexpr bool P1 = decltype(path1)::value;
-          for_columns(c, W, [&](auto clamp, int j0, int j1) {
-            constexpr bool CL = decltype(clamp)::value;
-            if (!CL && refl)  // the twin pixel is inside the image: reflected
-              reflected_cols<T, GRAD, P1, OCC, true, false>(j0, j1, dx, W, w, q, R.cAz, R.cBz,
+          for (const Window& win : rw)
+            for_columns(c, W, win.cols, [&](auto clamp, int j0, int j1) {
+              constexpr bool CL = decltype(clamp)::value;
+              if (!CL && refl)  // the twin pixel is inside the image: reflected
+                reflected_cols<T, GRAD, P1, OCC, true, false>(j0, j1, dx, W, w, q, R.cAz, R.cBz,
+                                                              k.item);
+              else
+                reflected_cols<T, GRAD, P1, OCC, false, CL>(j0, j1, dx, W, w, q, R.cAz, R.cBz,
                                                             k.item);
-            else
-              reflected_cols<T, GRAD, P1, OCC, false, CL>(j0, j1, dx, W, w, q, R.cAz, R.cBz,
-                                                          k.item);
-          });
+            });
         };
         if (path)
           row(Clamped<true>());
@@ -319,7 +346,9 @@ template <class T> void occ_tile(const Call<T>& k, int r0, int r1, const Scratch
   }
   for (int i = r0; i < r1; ++i) {
     occ_row(k, i, R);
-    memcpy(R.occ_tile + (int64_t)(i - r0) * k.W, R.occ, sizeof(T) * k.W);
+    for (const Window& win : row_windows(k, i))
+      memcpy(R.occ_tile + (int64_t)(i - r0) * k.W + win.cols.lo, R.occ + win.cols.lo,
+             sizeof(T) * (size_t)(win.cols.hi - win.cols.lo));
   }
 }
 

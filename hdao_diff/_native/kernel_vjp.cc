@@ -31,20 +31,21 @@ template <class T> void vjp_fwd_task(void* ctx, int64_t t, int slot) {
   if (!k.res_in) occ_tile(k, tr.r0, tr.r1, R);
   for (int i = tr.r0; i < tr.r1; ++i) {
     const int64_t o = (int64_t)i * k.W;
-    const T* occr = k.res_in ? k.res_in + o : R.occ_tile + (int64_t)(i - tr.r0) * k.W;
-    for (int j = 0; j < k.W; ++j) {
-      const int64_t p = o + j;
-      const T occ = occr[j];
-      const T G = k.normals ? (k.res_in ? k.res_in[k.HW + p] : gate_at(k, i, j).G) : T(1);
-      const T occt = k.normals ? occ * G : occ;
-      const T x = occt * item.scale;
-      const bool pass = keep_at(k, p) && x >= T(0) && x <= T(1);
-      const T gx = pass ? -k.g[p] : T(0);
-      const T go = gx * item.scale;
-      g_inten += (double)(gx * occt);
-      k.g_occ[p] = k.normals ? go * G : go;
-      if (k.normals) k.g_gate[p] = go * occ;
-    }
+    const T* occr = R.occ_tile + (int64_t)(i - tr.r0) * k.W;
+    for (const Window& win : row_windows(k, i))
+      for (int j = win.cols.lo; j < win.cols.hi; ++j) {
+        const int64_t p = o + j, out = win.out + j;
+        const T occ = k.res_in ? k.res_in[out] : occr[j];
+        const T G = k.normals ? (k.res_in ? k.res_in[k.n_out + out] : gate_at(k, i, j).G) : T(1);
+        const T occt = k.normals ? occ * G : occ;
+        const T x = occt * item.scale;
+        const bool pass = keep_at(k, p) && x >= T(0) && x <= T(1);
+        const T gx = pass ? -k.g[out] : T(0);
+        const T go = gx * item.scale;
+        g_inten += (double)(gx * occt);
+        k.g_occ[p] = k.normals ? go * G : go;
+        if (k.normals) k.g_gate[p] = go * occ;
+      }
   }
   k.parts[t * kParts + P_I] = g_inten;
 }
@@ -63,14 +64,15 @@ template <class T> struct VjpPost {
     auto scatter = [&](T* row, const T* coef, int dx) {
       T* __restrict out = row;
       const T* __restrict cf = coef;
-      for_columns(c, W, [&](auto clamp, int j0, int j1) {
-        if (decltype(clamp)::value) {
-          for (int j = j0; j < j1; ++j) out[column<true>(j, dx, W)] -= cp[j] * cf[j];
-        } else {
+      for (const Window& win : row_windows(*k, i))
+        for_columns(c, W, win.cols, [&](auto clamp, int j0, int j1) {
+          if (decltype(clamp)::value) {
+            for (int j = j0; j < j1; ++j) out[column<true>(j, dx, W)] -= cp[j] * cf[j];
+          } else {
 #pragma GCC ivdep
-          for (int j = j0; j < j1; ++j) out[j + dx] -= cp[j] * cf[j];
-        }
-      });
+            for (int j = j0; j < j1; ++j) out[j + dx] -= cp[j] * cf[j];
+          }
+        });
     };
     scatter(g + ra * W, cAp, sm.dx);
     scatter(g + rb * W, cBp, -sm.dx);
@@ -97,41 +99,43 @@ template <class T> void vjp_bwd_task(void* ctx, int64_t tt, int slot) {
     const Sums<T> S = sums_at(k, R, 0);
     for (int i = tr.r0; i < tr.r1; ++i) {
       const int64_t o = (int64_t)i * W, ot = (int64_t)(i - tr.r0) * W;
-      for (int j = 0; j < W; ++j) {
-        const int64_t pt = ot + j;
-        const T cp = k.g_occ[o + j];
-        if (k.gz) k.gz[o + j] += cp * S.c[pt];
-        acc[P_A] += (double)(cp * S.a[pt]);
-        acc[P_R] += (double)(cp * S.r[pt]);
-        acc[P_IA] += (double)(cp * S.ia[pt]);
-        acc[P_IR] += (double)(cp * S.ir[pt]);
-        if (k.normals) {
-          if (k.g_zn) k.g_zn[o + j] += cp * S.cn[pt];
-          acc[P_NS] += (double)(cp * (S.cn[pt] * k.unit_n[2 * HW + o + j] - S.nz[pt]));
+      for (const Window& win : row_windows(k, i))
+        for (int j = win.cols.lo; j < win.cols.hi; ++j) {
+          const int64_t pt = ot + j;
+          const T cp = k.g_occ[o + j];
+          if (k.gz) k.gz[o + j] += cp * S.c[pt];
+          acc[P_A] += (double)(cp * S.a[pt]);
+          acc[P_R] += (double)(cp * S.r[pt]);
+          acc[P_IA] += (double)(cp * S.ia[pt]);
+          acc[P_IR] += (double)(cp * S.ir[pt]);
+          if (k.normals) {
+            if (k.g_zn) k.g_zn[o + j] += cp * S.cn[pt];
+            acc[P_NS] += (double)(cp * (S.cn[pt] * k.unit_n[2 * HW + o + j] - S.nz[pt]));
+          }
         }
-      }
     }
   }
   if (k.normals) {
     for (int i = tr.r0; i < tr.r1; ++i) {
       const int64_t o = (int64_t)i * W;
-      for (int j = 0; j < W; ++j) {
-        const T gg = k.g_gate[o + j];
-        if (gg == T(0)) continue;  // no term: autodiff adds exact zeros here
-        const Gate<T> g = gate_at(k, i, j);
-        acc[P_AA] += (double)(gg * g.dG_daa);
-        acc[P_IANG] += (double)(gg * g.dG_diang);
-        if (!k.g_unit_n) continue;
-        for (int e = 0; e < 4; ++e) {
-          const T gd = gg * g.dG_ddot[e];
-          const int64_t a = g.pa[e], b = g.pb[e];
-          for (int cc = 0; cc < 3; ++cc) {
-            const T na = k.unit_n[cc * HW + a], nb = k.unit_n[cc * HW + b];
-            k.g_unit_n[cc * HW + a] += gd * nb;
-            k.g_unit_n[cc * HW + b] += gd * na;
+      for (const Window& win : row_windows(k, i))
+        for (int j = win.cols.lo; j < win.cols.hi; ++j) {
+          const T gg = k.g_gate[o + j];
+          if (gg == T(0)) continue;  // no term: autodiff adds exact zeros here
+          const Gate<T> g = gate_at(k, i, j);
+          acc[P_AA] += (double)(gg * g.dG_daa);
+          acc[P_IANG] += (double)(gg * g.dG_diang);
+          if (!k.g_unit_n) continue;
+          for (int e = 0; e < 4; ++e) {
+            const T gd = gg * g.dG_ddot[e];
+            const int64_t a = g.pa[e], b = g.pb[e];
+            for (int cc = 0; cc < 3; ++cc) {
+              const T na = k.unit_n[cc * HW + a], nb = k.unit_n[cc * HW + b];
+              k.g_unit_n[cc * HW + a] += gd * nb;
+              k.g_unit_n[cc * HW + b] += gd * na;
+            }
           }
         }
-      }
     }
   }
   for (int q = 0; q < kParts; ++q)
@@ -201,8 +205,8 @@ template <class T> int32_t vjp(HDAO_VJP_ARGS(T)) {
   for (int64_t b = 0; b < batch; ++b) {
     const int32_t st = set_item(k, b, s, z, n, m, p);
     if (st) return st;
-    k.g = g + b * k.HW;
-    k.res_in = res ? res + b * 2 * k.HW : nullptr;
+    k.g = g + b * k.n_out;
+    k.res_in = res ? res + b * 2 * k.n_out : nullptr;
     k.gz = g_z ? g_z + b * k.HW : nullptr;
     k.gn = need_n ? g_n + b * 3 * k.HW : nullptr;
     k.unit_normals = b == 0 || s.normals != 0;
