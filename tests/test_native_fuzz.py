@@ -46,7 +46,7 @@ def cases(draw):
     bad: list = []
     case = {
         "dtype": draw(st.sampled_from([np.float64, np.float32])),
-        "h": draw(st.integers(1, 9)), "w": draw(st.integers(1, 9)),
+        "h": draw(st.integers(1, 24)), "w": draw(st.integers(1, 9)),
         "batch": draw(st.integers(0, 3)),
         "quality": draw(st.integers(1, 4)),
         "ks": tuple(draw(st.one_of(st.floats(0.0, 4.0), st.sampled_from([1e3, 3.0e8])))
@@ -137,6 +137,10 @@ def test_native_is_right_or_a_typed_error(c):
     if _threshold_free(c):
         want = _reference(c, z, n, m, p)
         atol = F64_ATOL if c["dtype"] == np.float64 else F32_ATOL
+        # the kernel drops valley terms below the cutoff (the reference keeps them): at most
+        # one per pair (4 lanes and 2 paths per gather), which the intensity scales
+        cut = nat.kernel_constants(c["dtype"])["cut"]
+        atol += abs(float(p[2])) * cut * 8 * len(recipe(c["quality"], c["ks"]).gathers)
         np.testing.assert_allclose(ao, want, rtol=0, atol=atol)
     else:
         assert ((ao >= 0) & (ao <= 1)).all()

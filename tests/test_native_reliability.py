@@ -175,8 +175,8 @@ def test_temperatures_the_kernel_cannot_represent_are_parameter_errors(dtype, te
     p = nat.params_vector(1.0, 0.0, *PARAMS[2:], temperature, dtype=dtype)
     with pytest.raises(ParameterError, match="temperature"):
         nat.forward(cfg, z[None], p)
-    fine = nat.params_vector(1.0, 0.0, *PARAMS[2:], temperature * (1e6 if temperature < 1
-                                                                    else 1e-6), dtype=dtype)
+    nearer = temperature * (1e10 if temperature < 1 else 1e-6)
+    fine = nat.params_vector(1.0, 0.0, *PARAMS[2:], nearer, dtype=dtype)
     assert np.isfinite(nat.forward(cfg, z[None], fine)).all()
 
 
@@ -205,7 +205,8 @@ def test_empty_batch_returns_empty_results(normals):
 
 
 def _run(code: str, **env) -> subprocess.CompletedProcess:
-    full = {k: v for k, v in os.environ.items() if not k.startswith("HDAO_")}
+    full = {k: v for k, v in os.environ.items()
+            if not k.startswith("HDAO_") or k == nat.LIB_ENV}
     full.update(env)
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           env=full, cwd=ROOT, timeout=120)

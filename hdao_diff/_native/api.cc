@@ -149,7 +149,8 @@ int32_t status(int32_t st) {
     case hdao::kBadTemperature:
       return fail(HDAO_ERR_PARAMS,
                   "params: soft mode needs a finite temperature > 0, neither so small that "
-                  "1 / (temperature * radius) overflows nor so large that sky stops dropping "
+                  "1 / (temperature * radius) or its derivative overflows nor so large that sky "
+                  "stops dropping "
                   "its pairs (temperature * reject_radius below about 2e297, 1.6e28 in float32)");
     case hdao::kBadParam: return fail(HDAO_ERR_PARAMS, "params: expected finite values");
     default: return fail(HDAO_ERR_INTERNAL, "internal error " + str(st));

@@ -352,8 +352,12 @@ int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const T* z, const T* n, 
     return kOk;
   }
   it.ts.set(it.accept, it.reject, it.aa, it.temp, (T)k.c->accept_floor, (T)k.c->angle_floor);
-  // a temperature so small against the radii that an inverse temperature overflows T
-  if (!finite(it.ts.ia) || !finite(it.ts.ir) || !finite(it.ts.iang)) return kBadTemperature;
+  // a temperature so small against the radii that an inverse temperature or its derivative
+  // overflows T
+  const TemperatureScales<T>& ts = it.ts;
+  if (!finite(ts.ia) || !finite(ts.ir) || !finite(ts.iang) || !finite(ts.dia_dm) ||
+      !finite(ts.dir_dr) || !finite(ts.diang_daa))
+    return kBadTemperature;
   // nor so large that the sky sentinel's pairs would survive: their reject exponential must
   // reach the clamp (with half the sentinel's distance to spare for the centre's depth)
   const T sky_reach = (T(-0.5) * Constants<T>::sky - it.reject) * it.ts.ir;
