@@ -14,8 +14,10 @@
 
 Operands: z (B, H, W), normals (B, 3, H, W) or None, mask (B, H, W) bool or None, params (6,)
 shared by the batch or (B, 6) (`PARAM_NAMES`, then the temperature), offsets (G, 2) int32 and
-weights (G, 4) float64 (the recipe). CPU tensors only; ctypes releases the GIL during a call and
-each call runs on torch.get_num_threads() of the library's threads.
+weights (G, 4) float64 (the recipe), and pixels: None, or (N,) int64 flat indices, the only
+output pixels the kernel evaluates (ao, res, the cotangent and the tangent then (B, N),
+(B, 2, N)). CPU tensors only; ctypes releases the GIL during a call and each call runs on
+torch.get_num_threads() of the library's threads.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import ctypes
 from dataclasses import dataclass
 
 import torch
+from torch._C import _functorch
 
 from .. import _dispatch, _kernel
 from .._errors import ShapeError
@@ -40,10 +43,14 @@ def _ptr(t: torch.Tensor | None) -> int | None:
     return None if t is None else t.data_ptr()
 
 
-def _config(z, normals, mask, offsets, weights, total: float, soft: bool):
-    return make_config(z.shape[-2], z.shape[-1], offsets.shape[0], _ptr(offsets), _ptr(weights),
-                       total, normals=normals is not None, mask=mask is not None, soft=soft,
-                       n_threads=torch.get_num_threads())
+def _config(z, normals, mask, offsets, weights, total: float, soft: bool, pixels=None):
+    """The call's hdao_config; pixels (N,) int64 contiguous, kept alive by the caller."""
+    cfg = make_config(z.shape[-2], z.shape[-1], offsets.shape[0], _ptr(offsets), _ptr(weights),
+                      total, normals=normals is not None, mask=mask is not None, soft=soft,
+                      n_threads=torch.get_num_threads())
+    if pixels is not None:
+        cfg.has_pixels, cfg.n_pixels, cfg.pixels = 1, pixels.shape[0], _ptr(pixels)
+    return cfg
 
 
 def _strides(lib, z, normals, mask, params):
@@ -68,25 +75,31 @@ def _mask_ptr(mask):
 
 def _forward(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | None,
             params: torch.Tensor, offsets: torch.Tensor, weights: torch.Tensor, total: float,
-            soft: bool) -> tuple[torch.Tensor, torch.Tensor]:
+            soft: bool, pixels: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """AO (B, H, W) of the prepared operands (see the module docstring) and the residual
-    res (B, 2, H, W) the VJP reuses."""
-    ao, res = _forward_outputs(z)
+    res (B, 2, H, W) the VJP reuses; (B, N) and (B, 2, N) at pixels."""
+    ao, res = _forward_outputs(z, pixels)
     if z.shape[0] == 0:  # an empty batch: nothing to compute
         return ao, res
     lib = _dispatch.native_library(required=True)
-    z, normals, params, offsets, weights = _dense(z, normals, params, offsets, weights)
+    z, normals, params, offsets, weights, pixels = _dense(z, normals, params, offsets, weights,
+                                                          pixels)
     m = _mask_ptr(mask)
-    cfg = _config(z, normals, m, offsets, weights, total, soft)
+    cfg = _config(z, normals, m, offsets, weights, total, soft, pixels)
     _check(lib, _entry(lib, "forward_res", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
         _ptr(normals), _ptr(m), _ptr(params), _ptr(ao), _ptr(res)))
     return ao, res
 
 
-def _forward_outputs(z):
-    b, h, w = z.shape
-    return torch.empty_like(z), z.new_empty((b, 2, h, w))
+def _plane(z, pixels):
+    """The shape of one per-pixel plane: (H, W), or (N,) at pixels."""
+    return tuple(z.shape[-2:]) if pixels is None else (pixels.shape[0],)
+
+
+def _forward_outputs(z, pixels=None):
+    b, plane = z.shape[0], _plane(z, pixels)
+    return z.new_empty((b, *plane)), z.new_empty((b, 2, *plane))
 
 
 hdao_op = torch.library.custom_op("hdao_diff::hdao", _forward, mutates_args=(),
@@ -94,26 +107,26 @@ hdao_op = torch.library.custom_op("hdao_diff::hdao", _forward, mutates_args=(),
 
 
 @hdao_op.register_fake
-def _(z, normals, mask, params, offsets, weights, total, soft):
-    return _forward_outputs(z)
+def _(z, normals, mask, params, offsets, weights, total, soft, pixels=None):
+    return _forward_outputs(z, pixels)
 
 
 def _vjp(g: torch.Tensor, z: torch.Tensor, normals: torch.Tensor | None,
            mask: torch.Tensor | None, params: torch.Tensor, offsets: torch.Tensor,
            weights: torch.Tensor, total: float, soft: bool, res: torch.Tensor, need_z: bool,
-           need_normals: bool, need_params: bool) -> tuple[torch.Tensor, torch.Tensor,
-                                                            torch.Tensor]:
+           need_normals: bool, need_params: bool, pixels: torch.Tensor | None = None
+           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(g_z (B, H, W), g_normals (B, 3, H, W), g_params (B, 6)) for the cotangent g (B, H, W),
     reusing the forward's residual res of the same inputs; an output not needed is an empty
-    tensor."""
+    tensor. At pixels, g (B, N) and res (B, 2, N)."""
     gz, gn, gp = _vjp_outputs(z, normals, need_z, need_normals, need_params)
     if z.shape[0] == 0:
         return gz, gn, gp
     lib = _dispatch.native_library(required=True)
-    g, z, normals, params, offsets, weights, res = _dense(g, z, normals, params, offsets,
-                                                          weights, res)
+    g, z, normals, params, offsets, weights, res, pixels = _dense(g, z, normals, params, offsets,
+                                                                  weights, res, pixels)
     m = _mask_ptr(mask)
-    cfg = _config(z, normals, m, offsets, weights, total, soft)
+    cfg = _config(z, normals, m, offsets, weights, total, soft, pixels)
     _check(lib, _entry(lib, "vjp_res", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
         _ptr(normals), _ptr(m), _ptr(params), _ptr(res), _ptr(g), _ptr(gz) if need_z else None,
@@ -135,16 +148,16 @@ def _vjp_outputs(z, normals, need_z, need_normals, need_params):
 
 @vjp_op.register_fake
 def _(g, z, normals, mask, params, offsets, weights, total, soft, res, need_z, need_normals,
-      need_params):
+      need_params, pixels=None):
     return _vjp_outputs(z, normals, need_z, need_normals, need_params)
 
 
 def _grads(g, z, normals, mask, params, res, offsets, weights, total, soft, needs,
-           vjp=vjp_op):
+           vjp=vjp_op, pixels=None):
     """Gradients of z, normals and params (None where not needed) through the VJP op."""
     nz, nn, np_ = needs
     gz, gn, gp = vjp(g.contiguous(), z, normals, mask, params, offsets, weights, total, soft,
-                     res, nz, nn and normals is not None, np_)
+                     res, nz, nn and normals is not None, np_, pixels)
     if np_ and params.dim() == 1:  # shared by the batch: the items' gradients add up
         gp = gp.sum(0)
     return (gz if nz else None, gn if nn and normals is not None else None,
@@ -152,18 +165,18 @@ def _grads(g, z, normals, mask, params, res, offsets, weights, total, soft, need
 
 
 def _setup(ctx, inputs, output):
-    z, normals, mask, params, offsets, weights, total, soft = inputs
+    z, normals, mask, params, offsets, weights, total, soft, pixels = inputs
     ctx.mark_non_differentiable(output[1])
-    ctx.save_for_backward(z, normals, mask, params, output[1], offsets, weights)
+    ctx.save_for_backward(z, normals, mask, params, output[1], offsets, weights, pixels)
     ctx.total, ctx.soft = total, soft
 
 
 def _backward(ctx, g, _g_res):
-    z, normals, mask, params, res, offsets, weights = ctx.saved_tensors
+    z, normals, mask, params, res, offsets, weights, pixels = ctx.saved_tensors
     needs = (ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[3])
     gz, gn, gp = _grads(g, z, normals, mask, params, res, offsets, weights, ctx.total, ctx.soft,
-                        needs)
-    return gz, gn, None, gp, None, None, None, None
+                        needs, pixels=pixels)
+    return gz, gn, None, gp, None, None, None, None, None
 
 
 hdao_op.register_autograd(_backward, setup_context=_setup)
@@ -173,23 +186,24 @@ hdao_op.register_autograd(_backward, setup_context=_setup)
 def jvp_op(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | None,
            params: torch.Tensor, offsets: torch.Tensor, weights: torch.Tensor, total: float,
            soft: bool, t_z: torch.Tensor | None, t_normals: torch.Tensor | None,
-           t_params: torch.Tensor | None) -> torch.Tensor:
-    """The tangent of ao (B, H, W) for one tangent per input laid out like it (None: zero),
-    in one native call (an op, so that functorch hands it plain tensors)."""
+           t_params: torch.Tensor | None, pixels: torch.Tensor | None = None) -> torch.Tensor:
+    """The tangent of ao (B, H, W) ((B, N) at pixels) for one tangent per input laid out like
+    it (None: zero), in one native call (an op, so that functorch hands it plain tensors)."""
+    t_ao = z.new_empty((z.shape[0], *_plane(z, pixels)))
     if z.shape[0] == 0:
-        return torch.empty_like(z)
+        return t_ao
     lib = _dispatch.native_library(required=True)
-    z, normals, params, offsets, weights = _dense(z, normals, params, offsets, weights)
+    z, normals, params, offsets, weights, pixels = _dense(z, normals, params, offsets, weights,
+                                                          pixels)
     tz, tn, tp = _dense(t_z, t_normals if normals is not None else None, t_params)
     if tp is None:  # the kernel reads a parameter tangent always: a shared zero one
         tp = z.new_zeros(NPARAM)
     m = _mask_ptr(mask)
-    t_ao = torch.empty_like(z)
     hw = z.shape[-2] * z.shape[-1]
     ts = lib.hdao_strides(z=hw if tz is not None and tz.dim() == 3 else 0,
                           normals=3 * hw if tn is not None and tn.dim() == 4 else 0, mask=0,
                           params=NPARAM if tp is not None and tp.dim() == 2 else 0)
-    cfg = _config(z, normals, m, offsets, weights, total, soft)
+    cfg = _config(z, normals, m, offsets, weights, total, soft, pixels)
     _check(lib, _entry(lib, "jvp", z.dtype)(
         ctypes.byref(cfg), z.shape[0], _strides(lib, z, normals, m, params), _ptr(z),
         _ptr(normals), _ptr(m), _ptr(params), 1, ts, _ptr(tz), _ptr(tn), _ptr(tp), None,
@@ -198,8 +212,9 @@ def jvp_op(z: torch.Tensor, normals: torch.Tensor | None, mask: torch.Tensor | N
 
 
 @jvp_op.register_fake
-def _(z, normals, mask, params, offsets, weights, total, soft, t_z, t_normals, t_params):
-    return torch.empty_like(z)
+def _(z, normals, mask, params, offsets, weights, total, soft, t_z, t_normals, t_params,
+      pixels=None):
+    return z.new_empty((z.shape[0], *_plane(z, pixels)))
 
 
 # --- torch.func.vmap of the ops: the vmapped dim joins the kernel's own batch dim ------------
@@ -231,7 +246,13 @@ def _batch(z, d):
 
 def _recipe_unbatched(in_dims):
     if any(d is not None for d in in_dims):
-        raise ShapeError("hdao_diff native ops: the recipe (offsets, weights) cannot be vmapped")
+        raise ShapeError("hdao_diff native ops: the recipe (offsets, weights) and the pixels "
+                         "cannot be vmapped")
+
+
+def _dim(in_dims, i):
+    """The vmapped dim of operand i: None when it was left at its default (pixels)."""
+    return in_dims[i] if i < len(in_dims) else None
 
 
 def _unfold(x, v, b):
@@ -239,25 +260,25 @@ def _unfold(x, v, b):
 
 
 @hdao_op.register_vmap
-def _(info, in_dims, z, normals, mask, params, offsets, weights, total, soft):
+def _(info, in_dims, z, normals, mask, params, offsets, weights, total, soft, pixels=None):
     dz, dn, dm, dp, do, dw = in_dims[:6]
-    _recipe_unbatched((do, dw))
+    _recipe_unbatched((do, dw, _dim(in_dims, 8)))
     v, b = info.batch_size, _batch(z, dz)
     ao, res = hdao_op(_items(z, dz, v), _items(normals, dn, v), _items(mask, dm, v),
-                      _param_items(params, dp, v, b), offsets, weights, total, soft)
+                      _param_items(params, dp, v, b), offsets, weights, total, soft, pixels)
     return (_unfold(ao, v, b), _unfold(res, v, b)), (0, 0)
 
 
 @vjp_op.register_vmap
 def _(info, in_dims, g, z, normals, mask, params, offsets, weights, total, soft, res, need_z,
-      need_normals, need_params):
+      need_normals, need_params, pixels=None):
     dg, dz, dn, dm, dp, do, dw = in_dims[:7]
-    _recipe_unbatched((do, dw))
+    _recipe_unbatched((do, dw, _dim(in_dims, 13)))
     v, b = info.batch_size, _batch(z, dz)
     gz, gn, gp = vjp_op(_items(g, dg, v), _items(z, dz, v), _items(normals, dn, v),
                         _items(mask, dm, v), _param_items(params, dp, v, b), offsets, weights,
                         total, soft, _items(res, in_dims[9], v), need_z, need_normals,
-                        need_params)
+                        need_params, pixels)
     # an output not needed is a 1-D empty tensor, shared by the items
     outs = [(_unfold(x, v, b), 0) if x.dim() > 1 else (x, None) for x in (gz, gn, gp)]
     return tuple(o for o, _ in outs), tuple(d for _, d in outs)
@@ -265,14 +286,14 @@ def _(info, in_dims, g, z, normals, mask, params, offsets, weights, total, soft,
 
 @jvp_op.register_vmap
 def _(info, in_dims, z, normals, mask, params, offsets, weights, total, soft, t_z, t_normals,
-      t_params):
+      t_params, pixels=None):
     dz, dn, dm, dp, do, dw = in_dims[:6]
-    _recipe_unbatched((do, dw))
+    _recipe_unbatched((do, dw, _dim(in_dims, 11)))
     v, b = info.batch_size, _batch(z, dz)
     t_ao = jvp_op(_items(z, dz, v), _items(normals, dn, v), _items(mask, dm, v),
                   _param_items(params, dp, v, b), offsets, weights, total, soft,
                   _items(t_z, in_dims[8], v), _items(t_normals, in_dims[9], v),
-                  _param_items(t_params, in_dims[10], v, b))
+                  _param_items(t_params, in_dims[10], v, b), pixels)
     return _unfold(t_ao, v, b), 0
 
 
@@ -287,19 +308,19 @@ class _Native(torch.autograd.Function):
     generate_vmap_rule = True
 
     @staticmethod
-    def forward(z, normals, mask, params, rec, temperature):
+    def forward(z, normals, mask, params, rec, temperature, pixels):
         # in plain eager the op's function itself: the dispatcher adds nothing but, on its
         # first call, the import of torch._dynamo (seconds)
-        fwd = hdao_op if _ops.transformed(z, normals, params) else _forward
-        return fwd(z, normals, mask, params, *_recipe(rec), temperature is not None)
+        fwd = hdao_op if _ops.transformed(z, normals, params, pixels) else _forward
+        return fwd(z, normals, mask, params, *_recipe(rec), temperature is not None, pixels)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
-        z, normals, mask, params, rec, temperature = inputs
+        z, normals, mask, params, rec, temperature, pixels = inputs
         ctx.mark_non_differentiable(output[1])
         ctx.save_for_backward(z, normals, mask, params, output[1])
         ctx.save_for_forward(z, normals, mask, params)
-        ctx.rec, ctx.temperature = rec, temperature
+        ctx.rec, ctx.temperature, ctx.pixels = rec, temperature, pixels
 
     @staticmethod
     def backward(ctx, g, _g_res):
@@ -307,23 +328,24 @@ class _Native(torch.autograd.Function):
         n = ctx.needs_input_grad
         needs = (n[0], n[1] and normals is not None, n[3])
         if not any(needs):
-            return None, None, None, None, None, None
+            return None, None, None, None, None, None, None
         if torch.is_grad_enabled():
             # create_graph=True, or a torch.func reverse transform: gradients that can be
             # differentiated again
             got = iter(_NativeVJP.apply(g, z, normals, mask, params, res,
-                                        _Static(ctx.rec, ctx.temperature, needs)))
+                                        _Static(ctx.rec, ctx.temperature, needs, ctx.pixels)))
             gz, gn, gp = (next(got) if k else None for k in needs)
         else:
             gz, gn, gp = _grads(g, z, normals, mask, params, res, *_recipe(ctx.rec),
-                                ctx.temperature is not None, needs, vjp=_vjp)
-        return gz, gn, None, gp, None, None
+                                ctx.temperature is not None, needs, vjp=_vjp, pixels=ctx.pixels)
+        return gz, gn, None, gp, None, None, None
 
     @staticmethod
-    def jvp(ctx, tz, tn, _tm, tp, _rec, _t):
+    def jvp(ctx, tz, tn, _tm, tp, _rec, _t, _px):
         _ops.forward_over_forward("native")
         z, normals, mask, params = ctx.saved_tensors
-        st = _Static(ctx.rec, ctx.temperature, (tz is not None, tn is not None, tp is not None))
+        st = _Static(ctx.rec, ctx.temperature, (tz is not None, tn is not None, tp is not None),
+                     ctx.pixels)
         given = [t for t in (tz, tn, tp) if t is not None]
         return _NativeJVP.apply(z, normals, mask, params, st, *given), None
 
@@ -336,6 +358,7 @@ class _Static:
     rec: Recipe
     temperature: float | None
     needs: tuple[bool, bool, bool]  # gradients of z, normals, params
+    pixels: torch.Tensor | None = None  # the output pixels (N,), or None: the whole image
 
 
 class _NativeVJP(torch.autograd.Function):
@@ -348,9 +371,9 @@ class _NativeVJP(torch.autograd.Function):
 
     @staticmethod
     def forward(g, z, normals, mask, params, res, st):
-        vjp = vjp_op if _ops.transformed(g, z, normals, params) else _vjp
+        vjp = vjp_op if _ops.transformed(g, z, normals, params, st.pixels) else _vjp
         got = _grads(g, z, normals, mask, params, res, *_recipe(st.rec),
-                     st.temperature is not None, st.needs, vjp=vjp)
+                     st.temperature is not None, st.needs, vjp=vjp, pixels=st.pixels)
         return tuple(x for x in got if x is not None)
 
     @staticmethod
@@ -389,7 +412,7 @@ class _NativeJVP(torch.autograd.Function):
         t = iter(given)
         tz, tn, tp = (next(t) if k else None for k in st.needs)
         return jvp_op(z, normals, mask, params, *_recipe(st.rec), st.temperature is not None,
-                      tz, tn, tp)
+                      tz, tn, tp, st.pixels)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
@@ -400,7 +423,7 @@ class _NativeJVP(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g):
         z, normals, mask, params, *given = ctx.saved_tensors
-        rec, t, needs = ctx.st.rec, ctx.st.temperature, ctx.st.needs
+        rec, t, needs, px = ctx.st.rec, ctx.st.temperature, ctx.st.needs, ctx.st.pixels
         has_n = normals is not None
         primals = (z, *((normals,) if has_n else ()), params)
 
@@ -409,7 +432,7 @@ class _NativeJVP(torch.autograd.Function):
             tg = [next(tans) if k else torch.zeros_like(p) for k, p in
                   zip((needs[0], *((needs[1],) if has_n else ()), needs[2]), x, strict=True)]
             return torch.func.jvp(lambda *y: _plain(rec, t, y[0], y[1] if has_n else None,
-                                                   mask, y[-1]), x, tuple(tg))[1]
+                                                   mask, y[-1], px), x, tuple(tg))[1]
 
         grads = list(torch.func.vjp(f, *primals, *given)[1](g))
         gz, gp = grads[0], grads[len(primals) - 1]
@@ -429,7 +452,8 @@ def _plain_vjp(ctx):
     rec, t, needs = ctx.st.rec, ctx.st.temperature, ctx.st.needs
 
     def plain(z, *np_):
-        return _plain(rec, t, z, np_[0] if len(np_) == 2 else None, mask, np_[-1])
+        return _plain(rec, t, z, np_[0] if len(np_) == 2 else None, mask, np_[-1],
+                      ctx.st.pixels)
 
     def f(g, *x):
         got = iter(torch.func.vjp(plain, *x)[1](g))
@@ -455,28 +479,32 @@ def _recipe(rec: Recipe):
             torch.as_tensor(rec.weights, dtype=torch.float64), float(rec.total))
 
 
-def _plain(rec, temperature, z, normals, mask, params):
-    """The shared kernel's plain loop on the op's operands (the derivatives the kernel lacks)."""
+def _plain(rec, temperature, z, normals, mask, params, pixels=None):
+    """The shared kernel's plain loop on the op's operands (the derivatives the kernel lacks),
+    at pixels when given."""
     p = params.unbind(-1)
     if params.dim() == 2:  # per-item parameters broadcast over (H, W)
         p = [x[:, None, None] for x in p]
-    return _kernel.hdao_kernel(
+    ao = _kernel.hdao_kernel(
         _ops, z, rec, p[0], p[1], p[2], normals=normals,
         normal_scale=None if normals is None else p[3],
         accept_angle=None if normals is None else p[4],
         mask=mask, temperature=temperature, gather_loop=_kernel.plain_gather_loop)
+    return ao if pixels is None else _ops.at_pixels(ao, pixels)
 
 
 def hdao(z, rec: Recipe, reject, accept, intensity, *, normals=None, normal_scale=None,
-         accept_angle=None, mask=None, temperature=None):
-    """`_kernel.hdao_kernel`'s arguments (after the front-end's checks), on the native kernel."""
+         accept_angle=None, mask=None, temperature=None, pixels=None):
+    """`_kernel.hdao_kernel`'s arguments (after the front-end's checks), on the native kernel:
+    AO (B, H, W), or (B, N) evaluated at `pixels` (N,) only."""
     zero = torch.zeros((), dtype=z.dtype)
     extra = (normal_scale, accept_angle) if normals is not None else (zero, zero)
     t = zero if temperature is None else torch.tensor(float(temperature), dtype=z.dtype)
     params = torch.stack([reject, accept, intensity, *extra, t])
     if torch.compiler.is_compiling():  # reverse mode only: the op's registered autograd
-        return hdao_op(z, normals, mask, params, *_recipe(rec), temperature is not None)[0]
-    return _Native.apply(z, normals, mask, params, rec, temperature)[0]
+        return hdao_op(z, normals, mask, params, *_recipe(rec), temperature is not None,
+                       pixels)[0]
+    return _Native.apply(z, normals, mask, params, rec, temperature, pixels)[0]
 
 
 def hdao_kernel(kernel: str | None, ops, z, rec: Recipe, reject, accept, intensity, *,
@@ -485,11 +513,16 @@ def hdao_kernel(kernel: str | None, ops, z, rec: Recipe, reject, accept, intensi
     the shared kernel with the fast `gather_loop` (compiled) or its plain loop (plain).
     `pixels`: checked flat indices (N,); the AO (B, N) at them only."""
     which = _dispatch.choose(kernel, z.device.type)
+    # the native kernel evaluates the subset only; indices batched by vmap (a subset per item)
+    # take the selection below
+    per_item = (pixels is not None and not torch.compiler.is_compiling()
+                and _functorch.is_functorch_wrapped_tensor(pixels))
+    if which == "native" and not per_item:
+        return hdao(z, rec, reject, accept, intensity, pixels=pixels, **kw)
     if which == "native":
         ao = hdao(z, rec, reject, accept, intensity, **kw)
     else:
         ao = _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
                                  gather_loop=gather_loop if which == "compiled" else None, **kw)
-    # every kernel's one pixel subset: a native subset kernel takes `pixels` in the native
-    # branch above and returns before this
+    # every kernel's one pixel subset (the native kernel's own above)
     return ao if pixels is None else ops.at_pixels(ao, pixels)
