@@ -191,3 +191,79 @@ def test_the_c_entry_points_check_pixels(pixels, says):
     with pytest.raises(ParameterError, match="pixels") as e:
         nat.check(lib, rc)
     assert says in str(e.value)
+
+
+# --- through the frameworks: hdao(kernel="native", pixels=) runs the subset kernel -----------
+# Against the native whole image then the selection, whose VJP is the whole image's with the
+# cotangent zero elsewhere: the same bits, under every transform.
+
+_FW = dict(quality=4, kernel_scale=(1.0, 1.0), temperature=0.15, kernel="native")
+
+
+def _fw_inputs(b=2):
+    _, _, ks, (h, w), _, params = SCENES[1]
+    rng = np.random.default_rng(11)
+    yy, xx = np.mgrid[0:h, 0:w]
+    z = 2.0 + 0.5 * np.sin(xx / 4.0) * np.cos(yy / 6.0) + 0.04 * rng.standard_normal((b, h, w))
+    z[:, 3:6, 4:9] = np.inf
+    return z, np.asarray(params[:3]), subset(h, w, 5)
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.script:DeprecationWarning")
+def test_torch_native_subset_under_autograd_and_func():
+    torch = pytest.importorskip("torch")
+    import hdao_diff.torch as hdt
+
+    z, par, px = _fw_inputs()
+    zt, pt, pxt = torch.tensor(z[:, None]), torch.tensor(par), torch.tensor(px)
+
+    def sub(zz, p):
+        return hdt.hdao(zz, p[0], p[1], p[2], pixels=pxt, **_FW)
+
+    def full(zz, p):
+        return hdt.hdao(zz, p[0], p[1], p[2], **_FW).flatten(-2)[:, 0][:, pxt]
+
+    assert torch.equal(sub(zt, pt), full(zt, pt))
+    g = torch.linspace(-1.0, 1.0, 2 * px.size, dtype=torch.float64).reshape(2, -1)
+    for a, b in zip(torch.func.vjp(sub, zt, pt)[1](g), torch.func.vjp(full, zt, pt)[1](g),
+                    strict=True):
+        assert torch.equal(a, b)
+    tz, tp = torch.full_like(zt, 1e-3), torch.tensor([1e-3, 1e-5, 0.1], dtype=torch.float64)
+    assert torch.equal(torch.func.jvp(sub, (zt, pt), (tz, tp))[1],
+                       torch.func.jvp(full, (zt, pt), (tz, tp))[1])
+    one = torch.func.vmap(lambda zi: sub(zi[None], pt)[0])(zt)
+    assert torch.equal(one, sub(zt, pt))
+
+
+def test_jax_native_subset_under_transforms(hdj):
+    import jax
+    import jax.numpy as jnp
+
+    z, par, px = _fw_inputs()
+    zj, pj, pxj = jnp.asarray(z), jnp.asarray(par), jnp.asarray(px)
+
+    def sub(zz, p, idx=pxj):
+        return hdj.hdao(zz, p[0], p[1], p[2], pixels=idx, **_FW)
+
+    def full(zz, p, idx=pxj):
+        return hdj.hdao(zz, p[0], p[1], p[2], **_FW).reshape(-1)[idx]
+
+    def same(a, b):
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            assert np.array_equal(np.asarray(x), np.asarray(y))
+
+    same(jax.jit(sub)(zj[0], pj), full(zj[0], pj))
+    same(jax.vmap(sub, (0, None))(zj, pj), jax.vmap(full, (0, None))(zj, pj))
+    g = jnp.linspace(-1.0, 1.0, px.size)
+    same(jax.vjp(sub, zj[0], pj)[1](g), jax.vjp(full, zj[0], pj)[1](g))
+    same(jax.jit(jax.grad(lambda zz, p: jnp.sum(sub(zz, p) ** 2), (0, 1)))(zj[0], pj),
+         jax.grad(lambda zz, p: jnp.sum(full(zz, p) ** 2), (0, 1))(zj[0], pj))
+    same(jax.jacfwd(sub, 1)(zj[0], pj), jax.jacfwd(full, 1)(zj[0], pj))
+    tz = jnp.full_like(zj[0], 1e-3)
+    same(jax.jvp(lambda zz: sub(zz, pj), (zj[0],), (tz,)),
+         jax.jvp(lambda zz: full(zz, pj), (zj[0],), (tz,)))
+    # a subset per item (vmapped indices): one call per item
+    other = np.sort(np.random.default_rng(1).choice(z[0].size, px.size, replace=False))
+    per_item = jnp.stack([pxj, jnp.asarray(other)])
+    same(jax.vmap(sub)(zj, pj[None].repeat(2, 0), per_item),
+         jax.vmap(full)(zj, pj[None].repeat(2, 0), per_item))

@@ -8,11 +8,14 @@
 //
 // Operands of every handler, in order:
 //   z (B?, H, W), normals (B?, 3, H, W) or (0,), mask (B?, H, W) bool or (0,),
-//   params (B?, HDAO_NPARAM), offsets (G, 2) int32, weights (G, 4) of z's dtype.
+//   params (B?, HDAO_NPARAM), offsets (G, 2) int32, weights (G, 4) of z's dtype, pixels (N,)
+//   int32 flat output-pixel indices or (0,).
 // jvp adds t_z (B?, K, H, W), t_normals (B?, K, 3, H, W), t_params (B?, K, HDAO_NPARAM), each
 // (0,) when that input's tangent is zero; vjp adds the cotangent g (B?, H, W).
-// Attributes: norm, accept_floor, angle_floor, gate_centre (f64); soft, has_normals, has_mask
-// (i32); lanes, normal_pairs (i32 arrays of 8); vjp: need_z, need_normals, need_params (i32).
+// Attributes: norm, accept_floor, angle_floor, gate_centre (f64); soft, has_normals, has_mask,
+// has_pixels (i32); lanes, normal_pairs (i32 arrays of 8); vjp: need_z, need_normals,
+// need_params (i32). With has_pixels, every per-pixel array (H, W) of the results and of the
+// cotangent is (N,) instead: the kernel evaluates those pixels only (hdao_native.h).
 //
 // Parameters the kernel rejects (reject <= 0, a non-finite value, T <= 0 when soft) give NaN
 // outputs for the batch items concerned instead of failing the executable: a user's bad input
@@ -37,8 +40,18 @@ struct Call {
   hdao_config c{};
   hdao_strides s{};
   int64_t batch = 1;
+  int64_t plane = 0;            // elements of one per-pixel plane: H * W, or N at pixels
   std::vector<double> weights;  // the kernel takes float64 weights whatever the image dtype
+  std::vector<int64_t> pixels;  // the kernel takes int64 indices (JAX's default ints are 32-bit)
 };
+
+// The rank of a per-pixel plane of the results: 1 (N,) with has_pixels, else 2 (H, W).
+ffi::Error PlaneRank(const ffi::Dictionary& attrs, size_t* rank) {
+  auto has_pixels = attrs.get<int32_t>("has_pixels");
+  if (has_pixels.has_error()) return has_pixels.error();
+  *rank = *has_pixels ? 1 : 2;
+  return ffi::Error::Success();
+}
 
 template <typename T> ffi::ErrorOr<T> Get(const ffi::Dictionary& attrs, const char* name) {
   return attrs.get<T>(name);
@@ -63,7 +76,8 @@ ffi::Error Stride(const char* name, ffi::AnyBuffer::Dimensions dims, size_t rank
 template <ffi::DataType T>
 ffi::Error Setup(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
                  ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
-                 const ffi::Dictionary& attrs, int64_t batch, Call* call) {
+                 ffi::Buffer<ffi::S32> pixels, const ffi::Dictionary& attrs, int64_t batch,
+                 Call* call) {
   auto zd = z.dimensions();
   if (zd.size() < 2) return ffi::Error::InvalidArgument("hdao ffi: z must be (B?, H, W)");
   const int64_t h = zd[zd.size() - 2], w = zd[zd.size() - 1];
@@ -113,6 +127,18 @@ ffi::Error Setup(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
   c.has_mask = *has_mask;
   c.soft = *soft;
   c.n_threads = 0;  // the pool's default (HDAO_NUM_THREADS or the cores)
+  auto has_pixels = Get<int32_t>(attrs, "has_pixels");
+  if (has_pixels.has_error()) return has_pixels.error();
+  call->plane = h * w;
+  if (*has_pixels) {
+    if (pixels.dimensions().size() != 1)
+      return ffi::Error::InvalidArgument("hdao ffi: pixels must be (N,)");
+    call->pixels.assign(pixels.typed_data(), pixels.typed_data() + pixels.element_count());
+    c.has_pixels = 1;
+    c.n_pixels = static_cast<int64_t>(call->pixels.size());
+    c.pixels = call->pixels.data();
+    call->plane = c.n_pixels;
+  }
 
   const int64_t hw = h * w;
   if (auto e = Stride("z", zd, 2, batch, hw, &call->s.z); e.failure()) return e;
@@ -197,38 +223,46 @@ template <> struct Kernel<double> {
 template <ffi::DataType T>
 ffi::Error Forward(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
                    ffi::Buffer<T> params, ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights,
-                   ffi::Result<ffi::Buffer<T>> ao, ffi::Dictionary attrs) {
+                   ffi::Buffer<ffi::S32> pixels, ffi::Result<ffi::Buffer<T>> ao,
+                   ffi::Dictionary attrs) {
   using F = ffi::NativeType<T>;
   Call k;
-  const int64_t batch = BatchOf(ao->dimensions(), 2);
-  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k); e.failure())
+  size_t plane_rank;
+  if (auto e = PlaneRank(attrs, &plane_rank); e.failure()) return e;
+  const int64_t batch = BatchOf(ao->dimensions(), plane_rank);
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, pixels, attrs, batch, &k);
+      e.failure())
     return e;
-  const int64_t hw = int64_t{k.c.h} * k.c.w;
+  const int64_t plane = k.plane;
   const F* n = Data(normals, k.c.has_normals);
   const uint8_t* m = MaskData(mask, k.c.has_mask);
   F* out = ao->typed_data();
   auto run = [&](int64_t b0, int64_t nb) {
     return Kernel<F>::forward(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals),
                               Off(m, b0 * k.s.mask), params.typed_data() + b0 * k.s.params,
-                              out + b0 * hw);
+                              out + b0 * plane);
   };
-  return Tolerant<F>(k.batch, run, {{out, hw}});
+  return Tolerant<F>(k.batch, run, {{out, plane}});
 }
 
 template <ffi::DataType T>
 ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ffi::Buffer<T> params,
-               ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights, ffi::Buffer<T> t_z,
-               ffi::Buffer<T> t_normals, ffi::Buffer<T> t_params, ffi::Result<ffi::Buffer<T>> t_ao,
-               ffi::Dictionary attrs) {
+               ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights, ffi::Buffer<ffi::S32> pixels,
+               ffi::Buffer<T> t_z, ffi::Buffer<T> t_normals, ffi::Buffer<T> t_params,
+               ffi::Result<ffi::Buffer<T>> t_ao, ffi::Dictionary attrs) {
   using F = ffi::NativeType<T>;
   Call k;
-  auto td = t_ao->dimensions();  // (B?, K, H, W)
-  if (td.size() < 3) return ffi::Error::InvalidArgument("hdao ffi: t_ao must be (B?, K, H, W)");
-  const int64_t batch = BatchOf(td, 3);
-  const int64_t kk = td[td.size() - 3];
+  size_t plane_rank;
+  if (auto e = PlaneRank(attrs, &plane_rank); e.failure()) return e;
+  auto td = t_ao->dimensions();  // (B?, K, H, W) or (B?, K, N)
+  if (td.size() < plane_rank + 1)
+    return ffi::Error::InvalidArgument("hdao ffi: t_ao must be (B?, K, H, W) or (B?, K, N)");
+  const int64_t batch = BatchOf(td, plane_rank + 1);
+  const int64_t kk = td[td.size() - plane_rank - 1];
   if (kk > HDAO_MAX_TANGENTS)
     return ffi::Error::InvalidArgument("hdao ffi: more tangents than the kernel's bound");
-  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k); e.failure())
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, pixels, attrs, batch, &k);
+      e.failure())
     return e;
   const int64_t hw = int64_t{k.c.h} * k.c.w;
   hdao_strides ts{};
@@ -260,22 +294,27 @@ ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ff
     return Kernel<F>::jvp(
         &k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals), Off(m, b0 * k.s.mask),
         params.typed_data() + b0 * k.s.params, static_cast<int32_t>(kk), ts, Off(tz, b0 * ts.z),
-        Off(tn, b0 * ts.normals), tp + b0 * ts.params, nullptr, out + b0 * kk * hw);
+        Off(tn, b0 * ts.normals), tp + b0 * ts.params, nullptr, out + b0 * kk * k.plane);
   };
-  return Tolerant<F>(k.batch, run, {{out, kk * hw}});
+  return Tolerant<F>(k.batch, run, {{out, kk * k.plane}});
 }
 
 template <ffi::DataType T>
 ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ffi::Buffer<T> params,
-               ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights, ffi::Buffer<T> g,
-               ffi::Result<ffi::Buffer<T>> g_z, ffi::Result<ffi::Buffer<T>> g_normals,
-               ffi::Result<ffi::Buffer<T>> g_params, ffi::Dictionary attrs) {
+               ffi::Buffer<ffi::S32> offsets, ffi::Buffer<T> weights, ffi::Buffer<ffi::S32> pixels,
+               ffi::Buffer<T> g, ffi::Result<ffi::Buffer<T>> g_z,
+               ffi::Result<ffi::Buffer<T>> g_normals, ffi::Result<ffi::Buffer<T>> g_params,
+               ffi::Dictionary attrs) {
   using F = ffi::NativeType<T>;
   Call k;
+  size_t plane_rank;
+  if (auto e = PlaneRank(attrs, &plane_rank); e.failure()) return e;
   auto gd = g.dimensions();
-  if (gd.size() < 2) return ffi::Error::InvalidArgument("hdao ffi: g must be (B?, H, W)");
-  const int64_t batch = BatchOf(gd, 2);
-  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, attrs, batch, &k); e.failure())
+  if (gd.size() < plane_rank)
+    return ffi::Error::InvalidArgument("hdao ffi: g must be (B?, H, W) or (B?, N)");
+  const int64_t batch = BatchOf(gd, plane_rank);
+  if (auto e = Setup<T>(z, normals, mask, params, offsets, weights, pixels, attrs, batch, &k);
+      e.failure())
     return e;
   auto need_z = Get<int32_t>(attrs, "need_z");
   auto need_n = Get<int32_t>(attrs, "need_normals");
@@ -292,7 +331,7 @@ ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ff
   auto run = [&](int64_t b0, int64_t nb) {
     return Kernel<F>::vjp(&k.c, nb, k.s, z.typed_data() + b0 * k.s.z, Off(n, b0 * k.s.normals),
                           Off(m, b0 * k.s.mask), params.typed_data() + b0 * k.s.params,
-                          g.typed_data() + b0 * hw, Off(gz, b0 * hw), Off(gn, b0 * 3 * hw),
+                          g.typed_data() + b0 * k.plane, Off(gz, b0 * hw), Off(gn, b0 * 3 * hw),
                           Off(gp, b0 * HDAO_NPARAM));
   };
   return Tolerant<F>(k.batch, run, {{gz, hw}, {gn, 3 * hw}, {gp, HDAO_NPARAM}});
@@ -300,12 +339,13 @@ ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ff
 
 template <ffi::DataType T> auto Inputs() {
   return ffi::Ffi::Bind()
-      .Arg<ffi::Buffer<T>>()                  // z
-      .template Arg<ffi::Buffer<T>>()         // normals
-      .template Arg<ffi::AnyBuffer>()         // mask
-      .template Arg<ffi::Buffer<T>>()         // params
-      .template Arg<ffi::Buffer<ffi::S32>>()  // offsets
-      .template Arg<ffi::Buffer<T>>();        // weights
+      .Arg<ffi::Buffer<T>>()                   // z
+      .template Arg<ffi::Buffer<T>>()          // normals
+      .template Arg<ffi::AnyBuffer>()          // mask
+      .template Arg<ffi::Buffer<T>>()          // params
+      .template Arg<ffi::Buffer<ffi::S32>>()   // offsets
+      .template Arg<ffi::Buffer<T>>()          // weights
+      .template Arg<ffi::Buffer<ffi::S32>>();  // pixels
 }
 
 }  // namespace

@@ -1,6 +1,6 @@
 """The native kernel under JAX: three primitives lowered to the library's XLA FFI handlers.
 
-- `hdao_native` (z, normals, mask, params, offsets, weights) -> ao, the forward;
+- `hdao_native` (z, normals, mask, params, offsets, weights, pixels) -> ao, the forward;
 - `hdao_native_jvp` (..., t_z, t_normals, t_params) -> t_ao: K tangents in one native call,
   linear in them, so `jax.linearize` keeps the forward apart and transposes only this;
 - `hdao_native_vjp` (..., g) -> (g_z, g_normals, g_params): the transpose of the JVP.
@@ -10,6 +10,9 @@ tell by rank, so `vmap` over any subset of operands (the fit's parameters over o
 copies nothing. A `vmap` over tangents alone (`jacfwd`) folds into the K tangents of one call.
 The recipe and the parameters, temperature included, are operands: a new kernel scale or
 temperature reuses the compiled executable. Absent normals / mask / tangents are (0,) arrays.
+`pixels` (N,) int32 (with `Config.pixels`; else (0,)) makes the kernel evaluate those output
+pixels only: ao, t_ao and the cotangent are then (B?, N) and (B?, K, N); indices vmapped per
+item run one call per item.
 
 Second-order derivatives (a JVP of the JVP or VJP primitive) run the compiled path
 (`hdao_diff.jax._gathers`) on the same operands; the temperature has no derivative here (a
@@ -47,11 +50,24 @@ class Config(NamedTuple):
     soft: bool
     normals: bool
     mask: bool
+    pixels: bool = False  # a pixel subset: per-pixel planes (N,) instead of (H, W)
 
 
-# Unbatched ranks of the operands; None: never batched (the recipe) or absent.
+# Unbatched ranks of the operands; None: never batched (the recipe, the pixels) or absent.
 def _ranks(cfg: Config):
-    return (2, 3 if cfg.normals else None, 2 if cfg.mask else None, 1, None, None)
+    return (2, 3 if cfg.normals else None, 2 if cfg.mask else None, 1, None, None, None)
+
+
+_N_IN = 7  # the operands every primitive starts with: z, normals, mask, params, recipe, pixels
+
+
+def _plane_rank(cfg: Config) -> int:
+    """The rank of a per-pixel plane of the outputs and cotangents: (N,) or (H, W)."""
+    return 1 if cfg.pixels else 2
+
+
+def _plane(cfg: Config, z, px) -> tuple[int, ...]:
+    return tuple(px.shape) if cfg.pixels else tuple(z.shape[-2:])
 
 
 _T_RANKS = (3, 4, 2)  # t_z (K, H, W), t_normals (K, 3, H, W), t_params (K, NPARAM)
@@ -93,9 +109,9 @@ def _lead(b):
     return () if b is None else (b,)
 
 
-def _fwd_abstract(z, n, m, p, off, w, *, cfg):
-    b = _batch((z, n, m, p, off, w), _ranks(cfg))
-    return jax.core.ShapedArray((*_lead(b), *z.shape[-2:]), z.dtype)
+def _fwd_abstract(z, n, m, p, off, w, px, *, cfg):
+    b = _batch((z, n, m, p, off, w, px), _ranks(cfg))
+    return jax.core.ShapedArray((*_lead(b), *_plane(cfg, z, px)), z.dtype)
 
 
 def _k_of(ts, has_t):
@@ -105,15 +121,15 @@ def _k_of(ts, has_t):
     raise HDAOError("hdao_native_jvp: no tangent given")
 
 
-def _jvp_abstract(z, n, m, p, off, w, tz, tn, tp, *, cfg, has_t):
+def _jvp_abstract(z, n, m, p, off, w, px, tz, tn, tp, *, cfg, has_t):
     ranks = (*_ranks(cfg), *(r if h else None for r, h in zip(_T_RANKS, has_t, strict=True)))
-    b = _batch((z, n, m, p, off, w, tz, tn, tp), ranks)
+    b = _batch((z, n, m, p, off, w, px, tz, tn, tp), ranks)
     k = _k_of((tz, tn, tp), has_t)
-    return jax.core.ShapedArray((*_lead(b), k, *z.shape[-2:]), z.dtype)
+    return jax.core.ShapedArray((*_lead(b), k, *_plane(cfg, z, px)), z.dtype)
 
 
-def _vjp_abstract(z, n, m, p, off, w, g, *, cfg, need):
-    b = _batch((z, n, m, p, off, w, g), (*_ranks(cfg), 2))
+def _vjp_abstract(z, n, m, p, off, w, px, g, *, cfg, need):
+    b = _batch((z, n, m, p, off, w, px, g), (*_ranks(cfg), _plane_rank(cfg)))
     h, wd = z.shape[-2:]
     shapes = ((*_lead(b), h, wd), (*_lead(b), 3, h, wd), (*_lead(b), NPARAM))
     return [jax.core.ShapedArray(s if nd else (0,), z.dtype)
@@ -151,6 +167,7 @@ def _attrs(cfg: Config):
         soft=np.int32(cfg.soft),
         has_normals=np.int32(cfg.normals),
         has_mask=np.int32(cfg.mask),
+        has_pixels=np.int32(cfg.pixels),
         lanes=np.asarray(LANES, dtype=np.int32).ravel(),
         normal_pairs=np.asarray(NORMAL_PAIRS, dtype=np.int32).ravel(),
     )
@@ -181,7 +198,7 @@ def _with_k(t, rank):
 
 
 def _fwd_jvp(primals, tangents, *, cfg):
-    z, n, m, p, off, w = primals
+    z, n, m, p, off, w, _px = primals
     ao = hdao_p.bind(*primals, cfg=cfg)
     if type(tangents[5]) is not ad.Zero:
         raise HDAOError("hdao (native): the recipe's weights have no derivative")
@@ -194,25 +211,26 @@ def _fwd_jvp(primals, tangents, *, cfg):
     if not any(has_t):
         return ao, ad.Zero(jax.typeof(ao).to_tangent_aval())
     t_ao = jvp_p.bind(*primals, *ts, cfg=cfg, has_t=tuple(has_t))
-    return ao, jnp.squeeze(t_ao, t_ao.ndim - 3)
+    return ao, jnp.squeeze(t_ao, t_ao.ndim - 1 - _plane_rank(cfg))
 
 
 ad.primitive_jvps[hdao_p] = _fwd_jvp
 
 
-def _jvp_transpose(ct, z, n, m, p, off, w, tz, tn, tp, *, cfg, has_t):
-    primals = (z, n, m, p, off, w)
+def _jvp_transpose(ct, z, n, m, p, off, w, px, tz, tn, tp, *, cfg, has_t):
+    primals = (z, n, m, p, off, w, px)
     if any(ad.is_undefined_primal(x) for x in primals):
         raise HDAOError("hdao_native_jvp is linear in its tangents only")
     ts = (tz, tn, tp)
     lin = tuple(h and ad.is_undefined_primal(t) for t, h in zip(ts, has_t, strict=True))
     if type(ct) is ad.Zero or not any(lin):
-        return [None] * 6 + [ad.Zero(t.aval) if li else None for t, li in zip(ts, lin,
-                                                                              strict=True)]
+        return [None] * _N_IN + [ad.Zero(t.aval) if li else None for t, li in zip(ts, lin,
+                                                                                  strict=True)]
     # K tangents and a batch B? fold into one batch of B * K cotangents for the VJP kernel
-    k = ct.shape[-3]
-    inner = ct.ndim == 4
-    g = ct.reshape(-1, *ct.shape[-2:])
+    pr = _plane_rank(cfg)
+    k = ct.shape[-1 - pr]
+    inner = ct.ndim == pr + 2
+    g = ct.reshape(-1, *ct.shape[-pr:])
     args = []
     for x, r in zip(primals, _ranks(cfg), strict=True):
         batched = r is not None and x.ndim == r + 1
@@ -220,12 +238,12 @@ def _jvp_transpose(ct, z, n, m, p, off, w, tz, tn, tp, *, cfg, has_t):
     if not inner:  # a K-only batch: the primals stay shared
         args = list(primals)
     outs = vjp_p.bind(*args, g, cfg=cfg, need=lin)
-    result = [None] * 6
+    result = [None] * _N_IN
     for t, li, o, r in zip(ts, lin, outs, _T_RANKS, strict=True):
         if not li:
             result.append(None)
             continue
-        o = o.reshape(*(ct.shape[:-2]), *o.shape[1:])  # (B?, K, ...)
+        o = o.reshape(*(ct.shape[:-pr]), *o.shape[1:])  # (B?, K, ...)
         if inner and t.aval.ndim == r:  # a tangent shared by the batch: its cotangent sums
             o = o.sum(0)
         result.append(o.astype(t.aval.dtype))
@@ -294,13 +312,14 @@ def _fwd_batch(args, dims, *, cfg):
 
 
 def _vjp_batch(args, dims, *, cfg, need):
+    pr = _plane_rank(cfg)
     out = _per_item(functools.partial(vjp_p.bind, cfg=cfg, need=need), args, dims,
-                    (*_ranks(cfg), 2))
+                    (*_ranks(cfg), pr))
     if out is not None:
         return list(out), [0] * len(out)
-    ops, size, b = _merge(args, dims, (*_ranks(cfg), 2))
-    if ops[6].ndim == 2:  # the kernel reads a dense cotangent per item
-        ops[6] = jnp.broadcast_to(ops[6], (size * (b or 1), *ops[6].shape))
+    ops, size, b = _merge(args, dims, (*_ranks(cfg), pr))
+    if ops[_N_IN].ndim == pr:  # the kernel reads a dense cotangent per item
+        ops[_N_IN] = jnp.broadcast_to(ops[_N_IN], (size * (b or 1), *ops[_N_IN].shape))
     outs = vjp_p.bind(*ops, cfg=cfg, need=need)
     return ([_split(o, size, b) if nd else o for o, nd in zip(outs, need, strict=True)],
             [0 if nd else None for nd in need])
@@ -312,15 +331,15 @@ def _jvp_batch(args, dims, *, cfg, has_t):
     out = _per_item(functools.partial(jvp_p.bind, cfg=cfg, has_t=has_t), args, dims, ranks)
     if out is not None:
         return out, 0
-    if any(d is not None for d in dims[:6]):
+    if any(d is not None for d in dims[:_N_IN]):
         ops, size, b = _merge(args, dims, ranks)
         return _split(jvp_p.bind(*ops, cfg=cfg, has_t=has_t), size, b), 0
     # only tangents are mapped (jacfwd): the vmapped axis joins the K tangents of one call
     size = next(a.shape[d] for a, d in zip(args, dims, strict=True) if d is not None)
     b = _batch([jax.ShapeDtypeStruct(a.shape if d is None else tuple(np.delete(a.shape, d)),
                                      a.dtype) for a, d in zip(args, dims, strict=True)], ranks)
-    ts = list(args[6:])
-    for i, (t, d, r) in enumerate(zip(ts, dims[6:], t_ranks, strict=True)):
+    ts = list(args[_N_IN:])
+    for i, (t, d, r) in enumerate(zip(ts, dims[_N_IN:], t_ranks, strict=True)):
         if r is None:
             continue
         kpos = int((t.ndim - (d is not None)) == r + 1)  # K follows the tangent's own batch
@@ -330,7 +349,7 @@ def _jvp_batch(args, dims, *, cfg, has_t):
         else:
             t = jnp.moveaxis(t, d, kpos)
         ts[i] = t.reshape(*t.shape[:kpos], size * t.shape[kpos + 1], *t.shape[kpos + 2:])
-    out = jvp_p.bind(*args[:6], *ts, cfg=cfg, has_t=has_t)
+    out = jvp_p.bind(*args[:_N_IN], *ts, cfg=cfg, has_t=has_t)
     kpos = int(b is not None)
     out = out.reshape(*out.shape[:kpos], size, -1, *out.shape[kpos + 1:])
     return out, kpos
@@ -353,10 +372,10 @@ class _Recipe(NamedTuple):
     pad: int
 
 
-def _compiled(cfg: Config, z, n, m, p, off, w):
+def _compiled(cfg: Config, z, n, m, p, off, w, px):
     """One unbatched item through the compiled path (`_gathers`): the primitives' meaning."""
     rec = _Recipe(gathers=off, weights=w, total=cfg.total, pad=cfg.pad)
-    return _kernel.hdao_kernel(
+    ao = _kernel.hdao_kernel(
         _ops, z, rec, p[0], p[1], p[2],
         normals=n if cfg.normals else None,
         normal_scale=p[3] if cfg.normals else None,
@@ -365,6 +384,7 @@ def _compiled(cfg: Config, z, n, m, p, off, w):
         temperature=p[5] if cfg.soft else None,
         gather_loop=_gathers.gather_loop,
     )
+    return _ops.at_pixels(ao, px) if cfg.pixels else ao
 
 
 def _items(fn, args, ranks):
@@ -377,11 +397,11 @@ def _items(fn, args, ranks):
 
 
 def _jvp_compiled(*args, cfg, has_t):
-    primals, ts = args[:6], args[6:]
+    primals, ts = args[:_N_IN], args[_N_IN:]
 
-    def one(z, n, m, p, off, w, tz, tn, tp):
+    def one(z, n, m, p, off, w, px, tz, tn, tp):
         def f(z, n, p):
-            return _compiled(cfg, z, n, m, p, off, w)
+            return _compiled(cfg, z, n, m, p, off, w, px)
 
         def tangent(tz, tn, tp):
             zeros = [jnp.zeros_like(x) for x in (z, n, p)]
@@ -395,14 +415,14 @@ def _jvp_compiled(*args, cfg, has_t):
 
 
 def _vjp_compiled(*args, cfg, need):
-    def one(z, n, m, p, off, w, g):
-        _, pull = jax.vjp(lambda z, n, p: _compiled(cfg, z, n, m, p, off, w), z, n, p)
+    def one(z, n, m, p, off, w, px, g):
+        _, pull = jax.vjp(lambda z, n, p: _compiled(cfg, z, n, m, p, off, w, px), z, n, p)
         gz, gn, gp = pull(g)
         gp = gp.at[5].set(0.0)  # the VJP kernel's temperature entry
         return tuple(x if nd else jnp.zeros((0,), z.dtype)
                      for x, nd in zip((gz, gn, gp), need, strict=True))
 
-    outs = _items(one, args, (*_ranks(cfg), 2))
+    outs = _items(one, args, (*_ranks(cfg), _plane_rank(cfg)))
     return [o if nd else jnp.zeros((0,), args[0].dtype) for o, nd in zip(outs, need,
                                                                             strict=True)]
 
@@ -445,9 +465,13 @@ def _constant_jvp(primals, tangents):
 
 
 def hdao(z, rec, reject, accept, intensity, *, normals=None, normal_scale=None,
-         accept_angle=None, mask=None, temperature=None):
-    """`_kernel.hdao_kernel`'s arguments (after the front-end's checks), on the native kernel."""
+         accept_angle=None, mask=None, temperature=None, pixels=None):
+    """`_kernel.hdao_kernel`'s arguments (after the front-end's checks), on the native kernel:
+    the AO (H, W), or (N,) evaluated at the flat indices `pixels` (N,) only."""
     _register()
+    if pixels is not None and z.shape[-2] * z.shape[-1] > np.iinfo(np.int32).max:
+        raise ShapeError("pixels: the native kernel under JAX takes int32 indices, so images "
+                         f"of at most {np.iinfo(np.int32).max} pixels, got {z.shape[-2:]}")
     dt = z.dtype
     soft = temperature is not None
     t = _constant(jnp.asarray(temperature, dt)) if soft else 0.0
@@ -455,7 +479,7 @@ def hdao(z, rec, reject, accept, intensity, *, normals=None, normal_scale=None,
               accept_angle if normals is not None else 0.0, t]
     p = jnp.stack([jnp.asarray(x, dt).reshape(()) for x in params])
     cfg = Config(total=float(rec.total), pad=int(rec.pad), soft=soft,
-                 normals=normals is not None, mask=mask is not None)
+                 normals=normals is not None, mask=mask is not None, pixels=pixels is not None)
     return hdao_p.bind(
         z,
         jnp.zeros((0,), dt) if normals is None else normals,
@@ -463,6 +487,7 @@ def hdao(z, rec, reject, accept, intensity, *, normals=None, normal_scale=None,
         p,
         jnp.asarray(rec.gathers, dtype=jnp.int32),
         jnp.asarray(rec.weights, dtype=dt),
+        jnp.zeros((0,), jnp.int32) if pixels is None else jnp.asarray(pixels, jnp.int32),
         cfg=cfg,
     )
 
@@ -478,15 +503,13 @@ def hdao_kernel(kernel: str | None, ops, z, rec, reject, accept, intensity, *,
             raise KernelUnavailableError("kernel 'native' under JAX: the library was built "
                                          "without its XLA FFI handlers (no jaxlib headers)")
         which = "compiled"
-    if which == "native":
-        ao = hdao(z, rec, reject, accept, intensity, **kw)
-    else:
-        if which == "plain":
-            # Python floats are weak types: NumPy float64 weights would promote a float32
-            # image's result to float64 when x64 is on
-            rec = dataclasses.replace(rec, weights=rec.weights.tolist())
-        ao = _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
-                                 gather_loop=gather_loop if which == "compiled" else None, **kw)
-    # every kernel's one pixel subset: a native subset kernel takes `pixels` in the native
-    # branch above and returns before this
+    if which == "native":  # the kernel evaluates the subset only
+        return hdao(z, rec, reject, accept, intensity, pixels=pixels, **kw)
+    if which == "plain":
+        # Python floats are weak types: NumPy float64 weights would promote a float32 image's
+        # result to float64 when x64 is on
+        rec = dataclasses.replace(rec, weights=rec.weights.tolist())
+    ao = _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
+                             gather_loop=gather_loop if which == "compiled" else None, **kw)
+    # the other kernels' pixel subset: the whole image, then the selection
     return ao if pixels is None else ops.at_pixels(ao, pixels)
