@@ -54,6 +54,7 @@ MAX_VIEWS = 1024
 #: image.
 PIXELS_RANGE = (1, MAX_SIDE * MAX_SIDE)
 
-#: ``hdao-fit``'s per-view pixel budget (None: every pixel): the fitted constants' full-image
-#: error stays within a small fraction of an all-pixels fit's, at a cost flat in resolution.
-DEFAULT_PIXELS: int | None = None
+#: ``hdao-fit``'s per-view pixel budget (None: every pixel): the fitted constants' and the
+#: grid's full-image errors stay within 0.2% of an all-pixels fit's (README, Pixel budget).
+#: Views of fewer counted pixels are fitted whole, as without a budget.
+DEFAULT_PIXELS: int | None = 100_000

@@ -339,6 +339,7 @@ def test_cli_pixels_argument():
     from fit.cli import fit_parser
 
     assert fit_parser().parse_args(["--pixels", "all"]).pixels is None
+    assert fit_parser().parse_args([]).pixels == 100_000  # the default budget (README)
     assert fit_parser().parse_args(["--pixels", "25000"]).pixels == 25000
     for bad in ("0", "-5", "1.5", "many"):
         with pytest.raises(SystemExit) as exc:
