@@ -330,7 +330,7 @@ template <class T> bool set_windows(Call<T>& k, Setup& su, const hdao_config* c)
     return true;
   }
   int64_t at = -1;  // the current window
-  int row = 0;      // rows before `row` have their start
+  int row = 0;      // row_start is set up to this row
   su.row_start[0] = 0;
   for (int64_t n = 0; n < k.n_out; ++n) {
     const int i = (int)(px[n] / W), j = (int)(px[n] % W);
