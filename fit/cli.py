@@ -259,6 +259,16 @@ def _render_parser() -> argparse.ArgumentParser:
         help="random seed of the AO rays (default: 0)",
     )
     p.add_argument(
+        "--pixels", type=_pixels, default=None, metavar="N|all",
+        help="trace AO only at a seeded, stratified sample of N valid, unmasked pixels per "
+        "view (the G-buffer stays whole; a later, larger N traces only the pixels it adds, and "
+        "they equal a full render's there) (default: all)",
+    )
+    p.add_argument(
+        "--pixel-seed", type=_seed, default=0, metavar="S",
+        help="seed of the --pixels sample (default: 0)",
+    )
+    p.add_argument(
         "--views",
         type=_views,
         default=1,
@@ -288,9 +298,20 @@ def _render(args: argparse.Namespace) -> None:
     t0 = time.perf_counter()
     requests = [RenderRequest(scene, v, resolution, args.spp, args.radius, args.seed)
                 for v in range(len(scene.views))]
-    with connect(args.ray) as engine:
-        gbs = render_views(requests, args.out, engine=engine, force=args.force,
-                           progress=False if args.no_progress else True)
+    samples = None
+    if args.pixels is not None:
+        if args.ray:
+            raise ValueError("--pixels renders in this process; drop --ray")
+        pairs = [groundtruth.render_sample(r.scene, r.view, r.resolution, r.spp, r.radius, r.seed,
+                                           args.out, budget=args.pixels,
+                                           sample_seed=args.pixel_seed, force=args.force,
+                                           progress=not args.no_progress)
+                 for r in requests]
+        gbs, samples = [g for g, _ in pairs], [s.record() for _, s in pairs]
+    else:
+        with connect(args.ray) as engine:
+            gbs = render_views(requests, args.out, engine=engine, force=args.force,
+                               progress=False if args.no_progress else True)
     _signals.stage("report")
     import numpy as np
 
@@ -306,15 +327,17 @@ def _render(args: argparse.Namespace) -> None:
                  f"radius {m['radius']:g}")
         outputs.append((os.path.splitext(exr_path)[0] + ".png",
                         lambda path, gb=gb, title=title: save_preview(gb, path, title)))
-        valid = gb.valid > 0
+        valid = (gb.valid > 0) & np.isfinite(gb.ao)  # AO is NaN where a sample did not trace
         noise = float(np.sqrt(gb.ao_var[valid].mean())) if valid.any() else 0.0
         state = "cached" if m.get("cached") else f"{m['render_seconds']:.2f} s"
         lines.append(
             f"{exr_path}: {state}, mean AO {float(gb.ao[valid].mean()) if valid.any() else 1:.4f}"
-            f", AO noise std {noise:.4f}, sky {1 - valid.mean():.1%}"
+            f", AO noise std {noise:.4f}, sky {1 - (gb.valid > 0).mean():.1%}"
         )
     run = {"scene": scene.name, "ray": args.ray, "renders": [run_record(g.meta) for g in gbs],
            "seconds_total": time.perf_counter() - t0}
+    if samples is not None:
+        run["samples"] = samples
     outputs.append((os.path.join(args.out, "run.json"), lambda path: write_json(path, run)))
     _signals.stage("write")
     commit(outputs)

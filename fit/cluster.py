@@ -245,9 +245,13 @@ def _render_task(req: RenderRequest, variant: str) -> tuple[bytes, dict[str, Any
 
 
 def run_record(meta: dict[str, Any]) -> dict[str, Any]:
-    """What run.json records of one render: scene, view, node, seconds, and whether reused."""
-    return {"scene": meta["scene"], "view": meta["view"], "node": meta.get("node", "local"),
-            "seconds": meta.get("render_seconds"), "cached": bool(meta.get("cached"))}
+    """What run.json records of one render: scene, view, node, seconds, whether reused, and
+    how many pixels' AO it traced (where the render says)."""
+    record = {"scene": meta["scene"], "view": meta["view"], "node": meta.get("node", "local"),
+              "seconds": meta.get("render_seconds"), "cached": bool(meta.get("cached"))}
+    if "ao_traced" in meta:
+        record["ao_traced"] = int(meta["ao_traced"])
+    return record
 
 
 def render_views(

@@ -340,3 +340,24 @@ def test_render_sample_draws_unmasked_pixels_and_grows(tmp_path, monkeypatch):
     np.testing.assert_array_equal(s2.take(gb2.ao_var), s2.take(full.ao_var))
     gb3, _ = gt.render_sample(scene, 0, budget=300, sample_seed=2, **args)
     assert gb3.meta["cached"] and rays.take() == 0
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("mitsuba")
+def test_render_cli_traces_the_sample_and_records_it(tmp_path):
+    from fit.cli import render_main
+
+    args = ["--resolution", "48", "--spp", "8", "--out", str(tmp_path), "--no-progress"]
+    assert render_main([*args, "--pixels", "300"]) == 0
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["samples"][0]["pixels_fitted"] == 300
+    assert run["renders"][0]["ao_traced"] == 300
+    # a larger budget traces only the pixels it adds, and the smaller sample's AO is unchanged
+    assert render_main([*args, "--pixels", "500"]) == 0
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["renders"][0]["ao_traced"] == 200
+    full = gt.render(get_scene("crevices"), 0, (48, 48), 8)
+    gb, sample = gt.render_sample(get_scene("crevices"), 0, (48, 48), 8, cache_dir=tmp_path,
+                                  budget=500, progress=False)
+    np.testing.assert_array_equal(gb.ao.ravel()[sample.pixels], full.ao.ravel()[sample.pixels])
+    assert render_main([*args, "--pixels", "300", "--ray", "local"]) == 1
