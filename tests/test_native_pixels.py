@@ -267,3 +267,18 @@ def test_jax_native_subset_under_transforms(hdj):
     per_item = jnp.stack([pxj, jnp.asarray(other)])
     same(jax.vmap(sub)(zj, pj[None].repeat(2, 0), per_item),
          jax.vmap(full)(zj, pj[None].repeat(2, 0), per_item))
+
+
+def test_jax_primitive_gives_nan_at_indices_it_rejects(hdj):
+    # the front-end checks a user's indices; a solver's placeholder state (all zeros) reaches
+    # the primitive unchecked and must not fail the executable
+    import jax.numpy as jnp
+
+    from hdao_diff.jax import _native as jn
+
+    z, par, px = _fw_inputs(1)
+    args = (jnp.asarray(z[0]), recipe(4, (1.0, 1.0)), *map(jnp.asarray, par))
+    good = jn.hdao(*args, temperature=0.15, pixels=jnp.asarray(px, jnp.int32))
+    assert np.all(np.isfinite(np.asarray(good)))
+    bad = jn.hdao(*args, temperature=0.15, pixels=jnp.zeros(px.size, jnp.int32))
+    assert bad.shape == good.shape and np.all(np.isnan(np.asarray(bad)))

@@ -18,9 +18,10 @@
 // cotangent is (N,) instead: the kernel evaluates those pixels only (hdao_native.h).
 //
 // Parameters the kernel rejects (reject <= 0, a non-finite value, T <= 0 when soft) give NaN
-// outputs for the batch items concerned instead of failing the executable: a user's bad input
-// is reported by the JAX front-end's checks (eqx.error_if), while solvers (optimistix) evaluate
-// linearised functions at placeholder states, all zeros, whose results they discard, and a
+// outputs for the batch items concerned instead of failing the executable, and pixel indices
+// it rejects (out of range, not strictly increasing) NaN outputs for the whole call: a user's bad
+// input is reported by the JAX front-end's checks (eqx.error_if), while solvers (optimistix)
+// evaluate linearised functions at placeholder states, all zeros, whose results they discard, and a
 // batched solve must not lose every item to one item's step.
 #include <algorithm>
 #include <cstdint>
@@ -43,6 +44,7 @@ struct Call {
   int64_t plane = 0;            // elements of one per-pixel plane: H * W, or N at pixels
   std::vector<double> weights;  // the kernel takes float64 weights whatever the image dtype
   std::vector<int64_t> pixels;  // the kernel takes int64 indices (JAX's default ints are 32-bit)
+  bool pixels_valid = true;     // in range and strictly increasing (else NaN results)
 };
 
 // The rank of a per-pixel plane of the results: 1 (N,) with has_pixels, else 2 (H, W).
@@ -134,6 +136,10 @@ ffi::Error Setup(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask,
     if (pixels.dimensions().size() != 1)
       return ffi::Error::InvalidArgument("hdao ffi: pixels must be (N,)");
     call->pixels.assign(pixels.typed_data(), pixels.typed_data() + pixels.element_count());
+    for (size_t i = 0; i < call->pixels.size(); ++i) {
+      const int64_t p = call->pixels[i];
+      if (p < 0 || p >= h * w || (i > 0 && p <= call->pixels[i - 1])) call->pixels_valid = false;
+    }
     c.has_pixels = 1;
     c.n_pixels = static_cast<int64_t>(call->pixels.size());
     c.pixels = call->pixels.data();
@@ -184,9 +190,16 @@ ffi::Error Status(int32_t rc) {
 template <typename P> P* Off(P* p, int64_t n) { return p ? p + n : nullptr; }
 
 // run(b0, nb) calls the kernel on items [b0, b0 + nb); outs are (pointer, elements per item).
-// On a parameter error, items are run one by one and those the kernel rejects become NaN.
+// On a parameter error, items are run one by one and those the kernel rejects become NaN;
+// invalid pixel indices make every item NaN.
 template <typename F, typename Run>
-ffi::Error Tolerant(int64_t batch, Run run, std::initializer_list<std::pair<F*, int64_t>> outs) {
+ffi::Error Tolerant(const Call& k, Run run, std::initializer_list<std::pair<F*, int64_t>> outs) {
+  const int64_t batch = k.batch;
+  if (!k.pixels_valid) {
+    for (const auto& [p, n] : outs)
+      if (p) std::fill(p, p + batch * n, std::numeric_limits<F>::quiet_NaN());
+    return ffi::Error::Success();
+  }
   int32_t rc = run(0, batch);
   if (rc != HDAO_ERR_PARAMS) return Status(rc);
   for (int64_t b = 0; b < batch; ++b) {
@@ -242,7 +255,7 @@ ffi::Error Forward(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask
                               Off(m, b0 * k.s.mask), params.typed_data() + b0 * k.s.params,
                               out + b0 * plane);
   };
-  return Tolerant<F>(k.batch, run, {{out, plane}});
+  return Tolerant<F>(k, run, {{out, plane}});
 }
 
 template <ffi::DataType T>
@@ -296,7 +309,7 @@ ffi::Error Jvp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ff
         params.typed_data() + b0 * k.s.params, static_cast<int32_t>(kk), ts, Off(tz, b0 * ts.z),
         Off(tn, b0 * ts.normals), tp + b0 * ts.params, nullptr, out + b0 * kk * k.plane);
   };
-  return Tolerant<F>(k.batch, run, {{out, kk * k.plane}});
+  return Tolerant<F>(k, run, {{out, kk * k.plane}});
 }
 
 template <ffi::DataType T>
@@ -334,7 +347,7 @@ ffi::Error Vjp(ffi::Buffer<T> z, ffi::Buffer<T> normals, ffi::AnyBuffer mask, ff
                           g.typed_data() + b0 * k.plane, Off(gz, b0 * hw), Off(gn, b0 * 3 * hw),
                           Off(gp, b0 * HDAO_NPARAM));
   };
-  return Tolerant<F>(k.batch, run, {{gz, hw}, {gn, 3 * hw}, {gp, HDAO_NPARAM}});
+  return Tolerant<F>(k, run, {{gz, hw}, {gn, 3 * hw}, {gp, HDAO_NPARAM}});
 }
 
 template <ffi::DataType T> auto Inputs() {
