@@ -266,6 +266,16 @@ def test_bad_pixels_jax(hdj, case):
 
 # --- the fit on a pixel budget ----------------------------------------------------------------
 
+@pytest.fixture
+def x32():
+    """The fit as it runs (float32, x64 off), whatever the JAX tests above left enabled."""
+    jax = pytest.importorskip("jax")
+    previous = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", False)
+    yield
+    jax.config.update("jax_enable_x64", previous)
+
+
 FIT_KS = (1.5, 1.5)
 FIT_TRUE = {"reject_radius": 0.35, "accept_radius": 0.004, "intensity": 3.0}
 
@@ -283,7 +293,7 @@ def _fit_target(h=96, w=128, noise=0.03):
                   effects=Effects())
 
 
-def test_sampled_target_scores_on_its_sample():
+def test_sampled_target_scores_on_its_sample(x32):
     """The hard scorer of a sampled target is the MSE over the sample of the whole view's AO;
     sky is never drawn."""
     pytest.importorskip("optimistix")
@@ -305,7 +315,7 @@ def test_sampled_target_scores_on_its_sample():
 
 
 @pytest.mark.slow
-def test_budgeted_fit_within_the_full_fit(tmp_path):
+def test_budgeted_fit_within_the_full_fit(tmp_path, x32):
     """A fit on a quarter of the pixels: its full-image hard MSE within 1.002x of the all-pixels
     fit's, the sample recorded in run.json and params.json's report, and a rerun identical."""
     pytest.importorskip("optimistix")
