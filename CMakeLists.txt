@@ -29,6 +29,15 @@ list(REMOVE_ITEM NATIVE_SOURCES ${KERNEL_SOURCES} ${NATIVE_DIR}/ffi.cc)
 # Value-preserving flags only: errno and FP traps are never used by the kernel.
 set(HDAO_FLAGS -O3 -ffp-contract=off -fno-math-errno -fno-trapping-math)
 
+# HDAO_SANITIZE=ON: an ASan + UBSan build for `make sanitize` (a NumPy-only host loads it
+# through HDAO_NATIVE_LIB with libasan preloaded); no XLA FFI handlers.
+option(HDAO_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+if(HDAO_SANITIZE)
+  set(HDAO_SANITIZE_FLAGS -fsanitize=address,undefined -fno-sanitize-recover=undefined
+      -fno-omit-frame-pointer -g)
+  list(APPEND HDAO_FLAGS ${HDAO_SANITIZE_FLAGS})
+endif()
+
 set(HDAO_ISA_OBJECTS)
 set(HDAO_X86 OFF)
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
@@ -57,9 +66,12 @@ if(HDAO_X86)
 endif()
 find_package(Threads REQUIRED)
 target_link_libraries(_lib PRIVATE Threads::Threads)
+if(HDAO_SANITIZE)
+  target_link_options(_lib PRIVATE ${HDAO_SANITIZE_FLAGS})
+endif()
 
 # The XLA FFI handlers, when their headers are at hand.
-if(EXISTS ${NATIVE_DIR}/ffi.cc)
+if(EXISTS ${NATIVE_DIR}/ffi.cc AND NOT HDAO_SANITIZE)
   execute_process(
     COMMAND ${Python_EXECUTABLE} -c
       "import importlib.util, os; s = importlib.util.find_spec('jaxlib'); print(os.path.join(s.submodule_search_locations[0], 'include') if s else '')"

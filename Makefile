@@ -80,6 +80,22 @@ lint: setup clang-format
 format: clang-format
 	$(CLANG_FORMAT) -i $(CXX_SRC)
 
+# The native kernel under ASan + UBSan: its own build (build/sanitize), loaded by a NumPy-only
+# pytest (HDAO_NATIVE_LIB, libasan preloaded) running the property test (FUZZ_EXAMPLES
+# examples), the edge cases and the bit-identity hashes. A few minutes.
+SAN_DIR := build/sanitize
+FUZZ_EXAMPLES ?= 1500
+.PHONY: sanitize
+sanitize: setup
+	cmake -S . -B $(SAN_DIR) -G Ninja -DHDAO_SANITIZE=ON -DCMAKE_BUILD_TYPE=Release \
+	  -DPython_EXECUTABLE=$(abspath $(BIN)/python) >/dev/null
+	cmake --build $(SAN_DIR)
+	LD_PRELOAD="$$(c++ -print-file-name=libasan.so) $$(c++ -print-file-name=libubsan.so)" \
+	  ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+	  HDAO_NATIVE_LIB="$$(ls $(abspath $(SAN_DIR))/_lib*.so)" HDAO_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) \
+	  $(BIN)/python -m pytest -p no:xdist -p no:cacheprovider -q -k "not torch" \
+	  tests/test_native_fuzz.py tests/test_native_reliability.py tests/test_native_identity.py
+
 study: setup
 	$(BIN)/python -m benchmarks.study $(ARGS)
 
