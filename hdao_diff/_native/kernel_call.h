@@ -180,13 +180,13 @@ constexpr int kParts = 8;
 enum { P_A, P_R, P_IA, P_IR, P_NS, P_I, P_AA, P_IANG };
 
 // Rows of the reflected passes' exponential buffers: a tile and the rows its B samples lie on.
-template <class T> int64_t exp_rows(const Call<T>& k) {
-  return min_<int64_t>((int64_t)k.tile + k.sample_reach, k.H);
+template <class T> int64_t exp_rows(const Call<T>& call) {
+  return min_<int64_t>((int64_t)call.tile + call.sample_reach, call.H);
 }
 
 // The scratch of one slot at base (null: only its size, in elements).
-template <class T> int64_t scratch_layout(const Call<T>& k, T* base, Scratch<T>* s) {
-  const int64_t W = k.W, tw = (int64_t)k.tile * W;
+template <class T> int64_t scratch_layout(const Call<T>& call, T* base, Scratch<T>* s) {
+  const int64_t W = call.W, tw = (int64_t)call.tile * W;
   int64_t at = 0;
   auto take = [&](T** p, int64_t n) {
     if (s) *p = base + at;
@@ -198,22 +198,22 @@ template <class T> int64_t scratch_layout(const Call<T>& k, T* base, Scratch<T>*
   T** coef[] = {&s->cAz, &s->cBz, &s->cAn, &s->cBn};
   for (T** p : coef) take(p, W);
   take(&s->occ_tile, tw);
-  take(&s->e1, exp_rows(k) * W);
-  take(&s->e2, exp_rows(k) * W);
+  take(&s->e1, exp_rows(call) * W);
+  take(&s->e2, exp_rows(call) * W);
   take(&s->sums, kSums * tw);
-  take(&s->tangent_sums, k.tangent_rows * tw);
+  take(&s->tangent_sums, call.tangent_rows * tw);
   return at;
 }
 
-template <class T> Scratch<T> scratch_of(const Call<T>& k, int slot) {
+template <class T> Scratch<T> scratch_of(const Call<T>& call, int slot) {
   Scratch<T> s;
-  scratch_layout(k, k.scratch + (int64_t)slot * k.slot_size, &s);
+  scratch_layout(call, call.scratch + (int64_t)slot * call.slot_size, &s);
   return s;
 }
 
 // The derivative sums of row offset `off` (elements from the tile's first row).
-template <class T> Sums<T> sums_at(const Call<T>& k, const Scratch<T>& s, int64_t off) {
-  const int64_t tw = (int64_t)k.tile * k.W;
+template <class T> Sums<T> sums_at(const Call<T>& call, const Scratch<T>& s, int64_t off) {
+  const int64_t tw = (int64_t)call.tile * call.W;
   T* b = s.sums + off;
   return {b + kSumC * tw,  b + kSumCn * tw, b + kSumA * tw, b + kSumR * tw,
           b + kSumIa * tw, b + kSumIr * tw, b + kSumNz * tw};
@@ -223,8 +223,8 @@ template <class T> Sums<T> sums_at(const Call<T>& k, const Scratch<T>& s, int64_
 struct TileRows {
   int r0, r1;
 };
-template <class T> TileRows tile_rows(const Call<T>& k, int64_t t) {
-  return {(int)(t * k.tile), (int)min_<int64_t>((t + 1) * k.tile, k.H)};
+template <class T> TileRows tile_rows(const Call<T>& call, int64_t t) {
+  return {(int)(t * call.tile), (int)min_<int64_t>((t + 1) * call.tile, call.H)};
 }
 
 // A sample's offset along an axis of n texels, in 64 bits and clamped to +-n: every read at a
@@ -276,51 +276,51 @@ struct Setup {
 
 // Returns false when out of memory.
 template <class T>
-bool setup(Call<T>& k, Setup& su, const hdao_config* c, int n_threads, int64_t n_planes,
+bool setup(Call<T>& call, Setup& su, const hdao_config* c, int n_threads, int64_t n_planes,
            int tangent_rows, int tile) {
-  memset(&k, 0, sizeof(k));
-  k.c = c;
-  k.H = c->h, k.W = c->w;
-  k.HW = (int64_t)c->h * c->w;
-  k.normals = c->has_normals != 0;
-  k.mask = c->has_mask != 0;
-  k.soft = c->soft != 0;
-  k.n_samples = c->n_gathers * 4;
-  su.samples = (Sample*)malloc(sizeof(Sample) * (size_t)max_(k.n_samples, 1));
+  memset(&call, 0, sizeof(call));
+  call.c = c;
+  call.H = c->h, call.W = c->w;
+  call.HW = (int64_t)c->h * c->w;
+  call.normals = c->has_normals != 0;
+  call.mask = c->has_mask != 0;
+  call.soft = c->soft != 0;
+  call.n_samples = c->n_gathers * 4;
+  su.samples = (Sample*)malloc(sizeof(Sample) * (size_t)max_(call.n_samples, 1));
   if (!su.samples) return false;
   for (int g = 0; g < c->n_gathers; ++g)
     for (int l = 0; l < 4; ++l) {
       Sample& s = su.samples[g * 4 + l];
-      s.dx = sample_offset(c->offsets[2 * g], c->lanes[2 * l], k.W);
-      s.dy = sample_offset(c->offsets[2 * g + 1], c->lanes[2 * l + 1], k.H);
+      s.dx = sample_offset(c->offsets[2 * g], c->lanes[2 * l], call.W);
+      s.dy = sample_offset(c->offsets[2 * g + 1], c->lanes[2 * l + 1], call.H);
       s.w = c->weights[4 * g + l];
     }
-  k.samples = su.samples;
-  k.tile = max_(min_(tile, k.H), 1);  // an image shorter than a tile is one tile
-  k.n_tiles = (k.H + k.tile - 1) / k.tile;
-  k.n_threads = (int)min_<int64_t>(n_threads, k.n_tiles);
+  call.samples = su.samples;
+  call.tile = max_(min_(tile, call.H), 1);  // an image shorter than a tile is one tile
+  call.n_tiles = (call.H + call.tile - 1) / call.tile;
+  call.n_threads = (int)min_<int64_t>(n_threads, call.n_tiles);
   if (n_planes > 0) {
-    su.planes = malloc(sizeof(T) * (size_t)(n_planes * k.HW));
+    su.planes = malloc(sizeof(T) * (size_t)(n_planes * call.HW));
     if (!su.planes) return false;
   }
-  k.tangent_rows = max_(tangent_rows, 1);
-  k.sample_reach = 0;
-  for (int i = 0; i < k.n_samples; ++i)
-    k.sample_reach = max_(k.sample_reach, max_(k.samples[i].dy, -k.samples[i].dy));
-  k.slot_size = scratch_layout<T>(k, nullptr, nullptr);
-  su.scratch = malloc(sizeof(T) * (size_t)(k.slot_size * k.n_threads));
-  su.parts = (double*)calloc((size_t)(k.n_tiles * kParts), sizeof(double));
+  call.tangent_rows = max_(tangent_rows, 1);
+  call.sample_reach = 0;
+  for (int i = 0; i < call.n_samples; ++i)
+    call.sample_reach = max_(call.sample_reach, max_(call.samples[i].dy, -call.samples[i].dy));
+  call.slot_size = scratch_layout<T>(call, nullptr, nullptr);
+  su.scratch = malloc(sizeof(T) * (size_t)(call.slot_size * call.n_threads));
+  su.parts = (double*)calloc((size_t)(call.n_tiles * kParts), sizeof(double));
   if (!su.scratch || !su.parts) return false;
-  k.scratch = (T*)su.scratch;
-  k.parts = su.parts;
+  call.scratch = (T*)su.scratch;
+  call.parts = su.parts;
   return true;
 }
 
 // The batch item b's inputs and derived parameters, or the status that rejects them.
 template <class T>
-int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const T* z, const T* n, const uint8_t* m,
+int32_t set_item(Call<T>& call, int64_t b, hdao_strides s, const T* z, const T* n, const uint8_t* m,
                  const T* p) {
-  Item<T>& it = k.item;
+  Item<T>& it = call.item;
   it.z = z + b * s.z;
   it.n = n ? n + b * s.normals : nullptr;
   it.m = m ? m + b * s.mask : nullptr;
@@ -329,13 +329,13 @@ int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const T* z, const T* n, 
   it.reject = q[HDAO_REJECT];
   it.accept = q[HDAO_ACCEPT];
   it.inten = q[HDAO_INTENSITY];
-  it.ns = k.normals ? q[HDAO_NORMAL_SCALE] : T(0);
-  it.aa = k.normals ? q[HDAO_ACCEPT_ANGLE] : T(0);
-  it.temp = k.soft ? q[HDAO_TEMPERATURE] : T(0);
+  it.ns = call.normals ? q[HDAO_NORMAL_SCALE] : T(0);
+  it.aa = call.normals ? q[HDAO_ACCEPT_ANGLE] : T(0);
+  it.temp = call.soft ? q[HDAO_TEMPERATURE] : T(0);
   if (!finite(it.accept) || !finite(it.inten) || !finite(it.ns) || !finite(it.aa)) return kBadParam;
   if (!(it.reject > T(0)) || !finite(it.reject)) return kBadReject;
-  if (k.soft && (!(it.temp > T(0)) || !finite(it.temp))) return kBadTemperature;
-  it.scale = it.inten / (T)k.c->norm;
+  if (call.soft && (!(it.temp > T(0)) || !finite(it.temp))) return kBadTemperature;
+  it.scale = it.inten / (T)call.c->norm;
   Valley<T>& v = it.valley;
   v.a = it.accept;
   v.r = it.reject;
@@ -344,14 +344,14 @@ int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const T* z, const T* n, 
   v.lim1 = (T)(lim + 1.0);
   v.big = (T)(1.0 / Constants<T>::cut);
   Reflection<T>& rf = it.reflect;
-  if (!k.soft) {
+  if (!call.soft) {
     rf.on = false;
     rf.c1 = rf.c2 = rf.c1_cap = rf.c2_cap = rf.e_cap = T(0);
     it.ts.zero();
     v.ia = v.ir = T(0);
     return kOk;
   }
-  it.ts.set(it.accept, it.reject, it.aa, it.temp, (T)k.c->accept_floor, (T)k.c->angle_floor);
+  it.ts.set(it.accept, it.reject, it.aa, it.temp, (T)call.c->accept_floor, (T)call.c->angle_floor);
   // a temperature so small against the radii that an inverse temperature or its derivative
   // overflows T
   const TemperatureScales<T>& ts = it.ts;
@@ -373,8 +373,8 @@ int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const T* z, const T* n, 
   return kOk;
 }
 
-template <class T> HDAO_INLINE bool keep_at(const Call<T>& k, int64_t p) {
-  return finite(k.item.z[p]) && (!k.mask || k.item.m[p] != 0);
+template <class T> HDAO_INLINE bool keep_at(const Call<T>& call, int64_t p) {
+  return finite(call.item.z[p]) && (!call.mask || call.item.m[p] != 0);
 }
 
 }  // namespace

@@ -8,48 +8,48 @@ namespace HDAO_ISA_NS {
 namespace {
 
 template <class T> void forward_task(void* ctx, int64_t t, int slot) {
-  Call<T>& k = *(Call<T>*)ctx;
-  const Scratch<T> R = scratch_of(k, slot);
-  const TileRows tr = tile_rows(k, t);
-  occ_tile(k, tr.r0, tr.r1, R);
+  Call<T>& call = *(Call<T>*)ctx;
+  const Scratch<T> R = scratch_of(call, slot);
+  const TileRows tr = tile_rows(call, t);
+  occ_tile(call, tr.r0, tr.r1, R);
   for (int i = tr.r0; i < tr.r1; ++i) {
-    const int64_t o = (int64_t)i * k.W;
-    const T* occr = R.occ_tile + (int64_t)(i - tr.r0) * k.W;
-    for (int j = 0; j < k.W; ++j) {
+    const int64_t o = (int64_t)i * call.W;
+    const T* occr = R.occ_tile + (int64_t)(i - tr.r0) * call.W;
+    for (int j = 0; j < call.W; ++j) {
       T occ = occr[j];
-      const T G = k.normals ? gate_at(k, i, j).G : T(1);
-      if (k.res) k.res[o + j] = occ, k.res[k.HW + o + j] = G;
-      if (k.normals) occ = occ * G;
-      const T x = occ * k.item.scale;
+      const T G = call.normals ? gate_at(call, i, j).G : T(1);
+      if (call.res) call.res[o + j] = occ, call.res[call.HW + o + j] = G;
+      if (call.normals) occ = occ * G;
+      const T x = occ * call.item.scale;
       const T ao = T(1) - clamp_(x, T(0), T(1));
-      k.ao[o + j] = keep_at(k, o + j) ? ao : T(1);
+      call.ao[o + j] = keep_at(call, o + j) ? ao : T(1);
     }
   }
 }
 
 template <class T> void prep_task(void* ctx, int64_t t, int) {
-  Call<T>& k = *(Call<T>*)ctx;
-  const TileRows tr = tile_rows(k, t);
-  value_planes(k, tr.r0, tr.r1, k.unit_normals);
+  Call<T>& call = *(Call<T>*)ctx;
+  const TileRows tr = tile_rows(call, t);
+  value_planes(call, tr.r0, tr.r1, call.unit_normals);
 }
 
 }  // namespace
 
 template <class T> int32_t forward(HDAO_FORWARD_ARGS(T)) {
-  Call<T> k;
+  Call<T> call;
   Setup su;
-  if (!setup(k, su, c, n_threads, c->has_normals ? 5 : 1, 1, forward_tile(c))) return kNoMemory;
-  k.z_plane = (T*)su.planes;
-  k.unit_n = k.normals ? k.z_plane + k.HW : nullptr;
-  k.zn = k.normals ? k.z_plane + 4 * k.HW : nullptr;
+  if (!setup(call, su, c, n_threads, c->has_normals ? 5 : 1, 1, forward_tile(c))) return kNoMemory;
+  call.z_plane = (T*)su.planes;
+  call.unit_n = call.normals ? call.z_plane + call.HW : nullptr;
+  call.zn = call.normals ? call.z_plane + 4 * call.HW : nullptr;
   for (int64_t b = 0; b < batch; ++b) {
-    const int32_t st = set_item(k, b, s, z, n, m, p);
+    const int32_t st = set_item(call, b, s, z, n, m, p);
     if (st) return st;
-    k.ao = ao + b * k.HW;
-    k.res = res ? res + b * 2 * k.HW : nullptr;
-    k.unit_normals = b == 0 || s.normals != 0;  // unit normals shared across the batch
-    parallel_for(k.n_threads, k.n_tiles, prep_task<T>, &k);
-    parallel_for(k.n_threads, k.n_tiles, forward_task<T>, &k);
+    call.ao = ao + b * call.HW;
+    call.res = res ? res + b * 2 * call.HW : nullptr;
+    call.unit_normals = b == 0 || s.normals != 0;  // unit normals shared across the batch
+    parallel_for(call.n_threads, call.n_tiles, prep_task<T>, &call);
+    parallel_for(call.n_threads, call.n_tiles, forward_task<T>, &call);
   }
   return kOk;
 }

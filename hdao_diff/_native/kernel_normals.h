@@ -16,12 +16,12 @@ template <class T> HDAO_INLINE T inv_len(T x, T y, T z, bool& pass) {
 
 // The value planes of rows [r0, r1): z_plane = z with sky replaced by the sentinel and, with
 // normals, zn = zf + nhat_z * normal_scale (the sentinel on sky) and (if `unit`) nhat itself.
-template <class T> void value_planes(Call<T>& k, int r0, int r1, bool unit) {
-  const int64_t HW = k.HW, W = k.W;
-  const Item<T>& item = k.item;
+template <class T> void value_planes(Call<T>& call, int r0, int r1, bool unit) {
+  const int64_t HW = call.HW, W = call.W;
+  const Item<T>& item = call.item;
   for (int64_t j = (int64_t)r0 * W; j < (int64_t)r1 * W; ++j)
-    k.z_plane[j] = finite(item.z[j]) ? item.z[j] : Constants<T>::sky;
-  if (!k.normals) return;
+    call.z_plane[j] = finite(item.z[j]) ? item.z[j] : Constants<T>::sky;
+  if (!call.normals) return;
   for (int i = r0; i < r1; ++i) {
     const int64_t o = (int64_t)i * W;
     if (unit) {
@@ -29,24 +29,24 @@ template <class T> void value_planes(Call<T>& k, int r0, int r1, bool unit) {
         const T x = item.n[j], y = item.n[HW + j], z = item.n[2 * HW + j];
         const T sq = (x * x + y * y) + z * z;
         const T l = sqrt_(max_(sq, T(1e-30)));
-        k.unit_n[j] = x / l, k.unit_n[HW + j] = y / l, k.unit_n[2 * HW + j] = z / l;
+        call.unit_n[j] = x / l, call.unit_n[HW + j] = y / l, call.unit_n[2 * HW + j] = z / l;
       }
     }
     for (int64_t j = o; j < o + W; ++j) {
       const T zz = item.z[j];
-      k.zn[j] = finite(zz) ? zz + k.unit_n[2 * HW + j] * item.ns : Constants<T>::sky;
+      call.zn[j] = finite(zz) ? zz + call.unit_n[2 * HW + j] * item.ns : Constants<T>::sky;
     }
   }
 }
 
 // The tangent of the unit normal at texel p for the raw normal tangent (dx, dy, dz).
 template <class T>
-HDAO_INLINE void unit_tangent(const Call<T>& k, int64_t p, T dx, T dy, T dz, T* o) {
-  const Item<T>& item = k.item;
-  const int64_t HW = k.HW;
+HDAO_INLINE void unit_tangent(const Call<T>& call, int64_t p, T dx, T dy, T dz, T* o) {
+  const Item<T>& item = call.item;
+  const int64_t HW = call.HW;
   bool pass;
   const T inv = inv_len(item.n[p], item.n[HW + p], item.n[2 * HW + p], pass);
-  const T ux = k.unit_n[p], uy = k.unit_n[HW + p], uz = k.unit_n[2 * HW + p];
+  const T ux = call.unit_n[p], uy = call.unit_n[HW + p], uz = call.unit_n[2 * HW + p];
   const T d = pass ? (ux * dx + uy * dy) + uz * dz : T(0);
   o[0] = (dx - ux * d) * inv, o[1] = (dy - uy * d) * inv, o[2] = (dz - uz * d) * inv;
 }
@@ -59,23 +59,24 @@ template <class T> struct Gate {
   int64_t pa[4], pb[4];
 };
 
-template <class T> HDAO_INLINE Gate<T> gate_at(const Call<T>& k, int i, int j) {
-  const int64_t HW = k.HW, W = k.W;
-  const Item<T>& item = k.item;
-  const int32_t* np = k.c->normal_pairs;
+template <class T> HDAO_INLINE Gate<T> gate_at(const Call<T>& call, int i, int j) {
+  const int64_t HW = call.HW, W = call.W;
+  const Item<T>& item = call.item;
+  const int32_t* np = call.c->normal_pairs;
   Gate<T> g;
   T dot[4], rej[4], sa[4], m[4];
   T s = T(0);
   for (int t = 0; t < 4; ++t) {
     const int ox = np[2 * t], oy = np[2 * t + 1];
-    const int64_t pa = (int64_t)clamp_index(i + oy, k.H) * W + clamp_index(j + ox, k.W);
-    const int64_t pb = (int64_t)clamp_index(i - oy - 1, k.H) * W + clamp_index(j - ox - 1, k.W);
+    const int64_t pa = (int64_t)clamp_index(i + oy, call.H) * W + clamp_index(j + ox, call.W);
+    const int64_t pb =
+        (int64_t)clamp_index(i - oy - 1, call.H) * W + clamp_index(j - ox - 1, call.W);
     g.pa[t] = pa, g.pb[t] = pb;
-    const T d = (k.unit_n[pa] * k.unit_n[pb] + k.unit_n[HW + pa] * k.unit_n[HW + pb]) +
-                k.unit_n[2 * HW + pa] * k.unit_n[2 * HW + pb];
+    const T d = (call.unit_n[pa] * call.unit_n[pb] + call.unit_n[HW + pa] * call.unit_n[HW + pb]) +
+                call.unit_n[2 * HW + pa] * call.unit_n[2 * HW + pb];
     dot[t] = d;
     m[t] = T(1) - abs_(d) / T(4);
-    if (k.soft) {
+    if (call.soft) {
       sa[t] = sigmoid((d - item.aa) * item.ts.iang);
       rej[t] = T(1) - sa[t];
     } else {
@@ -86,8 +87,8 @@ template <class T> HDAO_INLINE Gate<T> gate_at(const Call<T>& k, int i, int j) {
   const T f = T(0.5) + s / T(4);
   T dG_ds;
   g.dG_daa = g.dG_diang = T(0);
-  if (k.soft) {
-    const T gc = (T)k.c->gate_centre;
+  if (call.soft) {
+    const T gc = (T)call.c->gate_centre;
     const T sg = sigmoid((s - gc) / (gc * item.temp));
     g.G = sg * f;
     dG_ds = (sg * (T(1) - sg)) / (gc * item.temp) * f + sg / T(4);

@@ -28,15 +28,15 @@ template <class T> struct SampleRows {
 };
 
 template <class T>
-HDAO_INLINE SampleRows<T> sample_rows(const Call<T>& k, int i, const Sample& sm) {
+HDAO_INLINE SampleRows<T> sample_rows(const Call<T>& call, int i, const Sample& sm) {
   SampleRows<T> o;
-  const int64_t W = k.W;
-  o.ra = clamp_index((int64_t)i + sm.dy, k.H), o.rb = clamp_index((int64_t)i - sm.dy, k.H);
-  o.zA = k.z_plane + o.ra * W, o.zB = k.z_plane + o.rb * W;
-  o.nA = k.zn ? k.zn + o.ra * W : nullptr, o.nB = k.zn ? k.zn + o.rb * W : nullptr;
-  const T* u = k.unit_n ? k.unit_n + 2 * k.HW : nullptr;
+  const int64_t W = call.W;
+  o.ra = clamp_index((int64_t)i + sm.dy, call.H), o.rb = clamp_index((int64_t)i - sm.dy, call.H);
+  o.zA = call.z_plane + o.ra * W, o.zB = call.z_plane + o.rb * W;
+  o.nA = call.zn ? call.zn + o.ra * W : nullptr, o.nB = call.zn ? call.zn + o.rb * W : nullptr;
+  const T* u = call.unit_n ? call.unit_n + 2 * call.HW : nullptr;
   o.uA = u ? u + o.ra * W : nullptr, o.uB = u ? u + o.rb * W : nullptr;
-  o.c = interior(sm.dx, k.W);
+  o.c = interior(sm.dx, call.W);
   o.w = (T)sm.w;
   return o;
 }
@@ -68,17 +68,17 @@ HDAO_INLINE void value_cols(int j0, int j1, int dx, int W, const T* zc, const T*
 }
 
 template <class T, bool SOFT, bool NORM>
-void value_row(const Call<T>& k, int i, const Scratch<T>& R) {
-  const int W = k.W;
+void value_row(const Call<T>& call, int i, const Scratch<T>& R) {
+  const int W = call.W;
   for (int j = 0; j < W; ++j) R.occ[j] = T(0);
-  const T* zc = k.z_plane + (int64_t)i * W;
-  const T* nc = NORM ? k.zn + (int64_t)i * W : nullptr;
-  for (int s = 0; s < k.n_samples; ++s) {
-    const int dx = k.samples[s].dx;
-    const SampleRows<T> q = sample_rows(k, i, k.samples[s]);
+  const T* zc = call.z_plane + (int64_t)i * W;
+  const T* nc = NORM ? call.zn + (int64_t)i * W : nullptr;
+  for (int s = 0; s < call.n_samples; ++s) {
+    const int dx = call.samples[s].dx;
+    const SampleRows<T> q = sample_rows(call, i, call.samples[s]);
     for_columns(q.c, W, [&](auto clamp, int j0, int j1) {
       value_cols<T, SOFT, NORM, decltype(clamp)::value>(j0, j1, dx, W, zc, nc, q, R.occ,
-                                                        k.item.valley);
+                                                        call.item.valley);
     });
   }
 }
@@ -132,17 +132,18 @@ HDAO_INLINE void grad_cols(int j0, int j1, int dx, int W, const T* zc, const T* 
 // post(path, sample, row, ra, rb, cols, cA, cB) runs after each sample's columns (JVP
 // tangents, VJP scatter).
 template <class T, bool NORM, class Post>
-void grad_row(const Call<T>& k, int i, const Sums<T>& S, const Scratch<T>& R, Post& post) {
-  const int W = k.W;
+void grad_row(const Call<T>& call, int i, const Sums<T>& S, const Scratch<T>& R, Post& post) {
+  const int W = call.W;
   T* zero[] = {S.c, S.cn, S.a, S.r, S.ia, S.ir, S.nz};
   for (T* p : zero) memset(p, 0, sizeof(T) * W);
-  const T* zc = k.z_plane + (int64_t)i * W;
-  const T* znc = NORM ? k.zn + (int64_t)i * W : nullptr;
-  for (int s = 0; s < k.n_samples; ++s) {
-    const Sample& sm = k.samples[s];
-    const SampleRows<T> q = sample_rows(k, i, sm);
+  const T* zc = call.z_plane + (int64_t)i * W;
+  const T* znc = NORM ? call.zn + (int64_t)i * W : nullptr;
+  for (int s = 0; s < call.n_samples; ++s) {
+    const Sample& sm = call.samples[s];
+    const SampleRows<T> q = sample_rows(call, i, sm);
     for_columns(q.c, W, [&](auto clamp, int j0, int j1) {
-      grad_cols<T, NORM, decltype(clamp)::value>(j0, j1, sm.dx, W, zc, znc, q, S, R, k.item.valley);
+      grad_cols<T, NORM, decltype(clamp)::value>(j0, j1, sm.dx, W, zc, znc, q, S, R,
+                                                 call.item.valley);
     });
     post(0, sm, i, q.ra, q.rb, q.c, R.cAz, R.cBz);
     if (NORM) post(1, sm, i, q.ra, q.rb, q.c, R.cAn, R.cBn);
@@ -169,17 +170,17 @@ HDAO_INLINE void reflect_cols(int j0, int j1, int dx, int W, const T* zu, const 
 
 // Pass 1 of one sample and path: the exponentials of rows [u0, u1) into e1, e2 (row u - u0).
 template <class T>
-void reflect_exps(const Call<T>& k, const T* src, int dx, int dy, int u0, int u1,
+void reflect_exps(const Call<T>& call, const T* src, int dx, int dy, int u0, int u1,
                   const Scratch<T>& R) {
-  const int W = k.W;
+  const int W = call.W;
   const Cols c = interior(dx, W);
   for (int u = u0; u < u1; ++u) {
     const T* zu = src + (int64_t)u * W;
-    const T* za = src + (int64_t)clamp_index((int64_t)u + dy, k.H) * W;
+    const T* za = src + (int64_t)clamp_index((int64_t)u + dy, call.H) * W;
     T* e1 = R.e1 + (int64_t)(u - u0) * W;
     T* e2 = R.e2 + (int64_t)(u - u0) * W;
     for_columns(c, W, [&](auto clamp, int j0, int j1) {
-      reflect_cols<T, decltype(clamp)::value>(j0, j1, dx, W, zu, za, e1, e2, k.item.valley);
+      reflect_cols<T, decltype(clamp)::value>(j0, j1, dx, W, zu, za, e1, e2, call.item.valley);
     });
   }
 }
@@ -236,22 +237,22 @@ HDAO_INLINE void reflected_cols(int j0, int j1, int dx, int W, T w, const Reflec
 // A tile's reflected pass: per sample and path, pass 1 (`reflect_exps`) then pass 2 row by
 // row, then post(path, sample, row, ...) (JVP tangents, VJP scatter) when GRAD.
 template <class T, bool NORM, bool OCC, bool GRAD, class Post>
-void reflected_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post& post) {
-  const int W = k.W, H = k.H;
-  const int64_t tw = (int64_t)k.tile * W;
+void reflected_tile(const Call<T>& call, int r0, int r1, const Scratch<T>& R, Post& post) {
+  const int W = call.W, H = call.H;
+  const int64_t tw = (int64_t)call.tile * W;
   if (OCC) memset(R.occ_tile, 0, sizeof(T) * (int64_t)(r1 - r0) * W);
   if (GRAD) memset(R.sums, 0, sizeof(T) * kSums * tw);
-  const T* u = NORM ? k.unit_n + 2 * k.HW : nullptr;
-  for (int s = 0; s < k.n_samples; ++s) {
-    const Sample& sm = k.samples[s];
+  const T* u = NORM ? call.unit_n + 2 * call.HW : nullptr;
+  for (int s = 0; s < call.n_samples; ++s) {
+    const Sample& sm = call.samples[s];
     const int dx = sm.dx, dy = sm.dy;
     const T w = (T)sm.w;
     const Cols c = interior(dx, W);
     int u0, u1;
     b_rows(r0, r1, dy, H, u0, u1);
     for (int path = 0; path < (NORM ? 2 : 1); ++path) {
-      const T* src = path ? k.zn : k.z_plane;
-      reflect_exps(k, src, dx, dy, u0, u1, R);
+      const T* src = path ? call.zn : call.z_plane;
+      reflect_exps(call, src, dx, dy, u0, u1, R);
       for (int i = r0; i < r1; ++i) {
         const int64_t rbr = (int64_t)i - dy;
         const bool refl = rbr >= 0 && rbr < H;
@@ -263,17 +264,17 @@ void reflected_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post&
         q.eB1 = R.e1 + (rb - u0) * W, q.eB2 = R.e2 + (rb - u0) * W;
         q.uA = NORM ? u + ra * W : nullptr, q.uB = NORM ? u + rb * W : nullptr;
         q.occ = R.occ_tile + off;
-        q.S = sums_at(k, R, off);
+        q.S = sums_at(call, R, off);
         auto row = [&](auto path1) {
           constexpr bool P1 = decltype(path1)::value;
           for_columns(c, W, [&](auto clamp, int j0, int j1) {
             constexpr bool CL = decltype(clamp)::value;
             if (!CL && refl)  // the twin pixel is inside the image: reflected
               reflected_cols<T, GRAD, P1, OCC, true, false>(j0, j1, dx, W, w, q, R.cAz, R.cBz,
-                                                            k.item);
+                                                            call.item);
             else
               reflected_cols<T, GRAD, P1, OCC, false, CL>(j0, j1, dx, W, w, q, R.cAz, R.cBz,
-                                                          k.item);
+                                                          call.item);
           });
         };
         if (path)
@@ -293,47 +294,47 @@ struct NoPost {
   template <class... A> HDAO_INLINE void operator()(A...) {}
 };
 
-template <class T> void occ_row(const Call<T>& k, int i, const Scratch<T>& R) {
-  if (k.soft) {
-    if (k.normals)
-      value_row<T, true, true>(k, i, R);
+template <class T> void occ_row(const Call<T>& call, int i, const Scratch<T>& R) {
+  if (call.soft) {
+    if (call.normals)
+      value_row<T, true, true>(call, i, R);
     else
-      value_row<T, true, false>(k, i, R);
+      value_row<T, true, false>(call, i, R);
   } else {
-    if (k.normals)
-      value_row<T, false, true>(k, i, R);
+    if (call.normals)
+      value_row<T, false, true>(call, i, R);
     else
-      value_row<T, false, false>(k, i, R);
+      value_row<T, false, false>(call, i, R);
   }
 }
 
 // The occlusion sums of rows [r0, r1) into R.occ_tile.
-template <class T> void occ_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R) {
-  if (k.soft && k.item.reflect.on) {
+template <class T> void occ_tile(const Call<T>& call, int r0, int r1, const Scratch<T>& R) {
+  if (call.soft && call.item.reflect.on) {
     NoPost post;
-    if (k.normals)
-      reflected_tile<T, true, true, false>(k, r0, r1, R, post);
+    if (call.normals)
+      reflected_tile<T, true, true, false>(call, r0, r1, R, post);
     else
-      reflected_tile<T, false, true, false>(k, r0, r1, R, post);
+      reflected_tile<T, false, true, false>(call, r0, r1, R, post);
     return;
   }
   for (int i = r0; i < r1; ++i) {
-    occ_row(k, i, R);
-    memcpy(R.occ_tile + (int64_t)(i - r0) * k.W, R.occ, sizeof(T) * k.W);
+    occ_row(call, i, R);
+    memcpy(R.occ_tile + (int64_t)(i - r0) * call.W, R.occ, sizeof(T) * call.W);
   }
 }
 
 // The derivative sums of rows [r0, r1) into the tile sums, and (OCC) the value into
 // occ_tile: reflected when the temperature allows, else row by row (`grad_row`).
 template <class T, bool NORM, bool OCC, class Post>
-void grad_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post& post) {
-  if (k.item.reflect.on) {
-    reflected_tile<T, NORM, OCC, true>(k, r0, r1, R, post);
+void grad_tile(const Call<T>& call, int r0, int r1, const Scratch<T>& R, Post& post) {
+  if (call.item.reflect.on) {
+    reflected_tile<T, NORM, OCC, true>(call, r0, r1, R, post);
     return;
   }
-  if (OCC) occ_tile(k, r0, r1, R);
+  if (OCC) occ_tile(call, r0, r1, R);
   for (int i = r0; i < r1; ++i)
-    grad_row<T, NORM>(k, i, sums_at(k, R, (int64_t)(i - r0) * k.W), R, post);
+    grad_row<T, NORM>(call, i, sums_at(call, R, (int64_t)(i - r0) * call.W), R, post);
 }
 
 }  // namespace
