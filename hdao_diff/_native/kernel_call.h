@@ -320,54 +320,56 @@ bool setup(Call<T>& call, Setup& su, const hdao_config* c, int n_threads, int64_
 template <class T>
 int32_t set_item(Call<T>& call, int64_t b, hdao_strides s, const T* z, const T* n, const uint8_t* m,
                  const T* p) {
-  Item<T>& it = call.item;
-  it.z = z + b * s.z;
-  it.n = n ? n + b * s.normals : nullptr;
-  it.m = m ? m + b * s.mask : nullptr;
-  it.p = p + b * s.params;
-  const T* q = it.p;
-  it.reject = q[HDAO_REJECT];
-  it.accept = q[HDAO_ACCEPT];
-  it.inten = q[HDAO_INTENSITY];
-  it.ns = call.normals ? q[HDAO_NORMAL_SCALE] : T(0);
-  it.aa = call.normals ? q[HDAO_ACCEPT_ANGLE] : T(0);
-  it.temp = call.soft ? q[HDAO_TEMPERATURE] : T(0);
-  if (!finite(it.accept) || !finite(it.inten) || !finite(it.ns) || !finite(it.aa)) return kBadParam;
-  if (!(it.reject > T(0)) || !finite(it.reject)) return kBadReject;
-  if (call.soft && (!(it.temp > T(0)) || !finite(it.temp))) return kBadTemperature;
-  it.scale = it.inten / (T)call.c->norm;
-  Valley<T>& v = it.valley;
-  v.a = it.accept;
-  v.r = it.reject;
+  Item<T>& item = call.item;
+  item.z = z + b * s.z;
+  item.n = n ? n + b * s.normals : nullptr;
+  item.m = m ? m + b * s.mask : nullptr;
+  item.p = p + b * s.params;
+  const T* par = item.p;
+  item.reject = par[HDAO_REJECT];
+  item.accept = par[HDAO_ACCEPT];
+  item.inten = par[HDAO_INTENSITY];
+  item.ns = call.normals ? par[HDAO_NORMAL_SCALE] : T(0);
+  item.aa = call.normals ? par[HDAO_ACCEPT_ANGLE] : T(0);
+  item.temp = call.soft ? par[HDAO_TEMPERATURE] : T(0);
+  if (!finite(item.accept) || !finite(item.inten) || !finite(item.ns) || !finite(item.aa))
+    return kBadParam;
+  if (!(item.reject > T(0)) || !finite(item.reject)) return kBadReject;
+  if (call.soft && (!(item.temp > T(0)) || !finite(item.temp))) return kBadTemperature;
+  item.scale = item.inten / (T)call.c->norm;
+  Valley<T>& v = item.valley;
+  v.a = item.accept;
+  v.r = item.reject;
   const double lim = Constants<T>::lim;
   v.lim = (T)lim;
   v.lim1 = (T)(lim + 1.0);
   v.big = (T)(1.0 / Constants<T>::cut);
-  Reflection<T>& rf = it.reflect;
+  Reflection<T>& rf = item.reflect;
   if (!call.soft) {
     rf.on = false;
     rf.c1 = rf.c2 = rf.c1_cap = rf.c2_cap = rf.e_cap = T(0);
-    it.ts.zero();
+    item.ts.zero();
     v.ia = v.ir = T(0);
     return kOk;
   }
-  it.ts.set(it.accept, it.reject, it.aa, it.temp, (T)call.c->accept_floor, (T)call.c->angle_floor);
+  item.ts.set(item.accept, item.reject, item.aa, item.temp, (T)call.c->accept_floor,
+              (T)call.c->angle_floor);
   // a temperature so small against the radii that an inverse temperature or its derivative
   // overflows T
-  const TemperatureScales<T>& ts = it.ts;
+  const TemperatureScales<T>& ts = item.ts;
   if (!finite(ts.ia) || !finite(ts.ir) || !finite(ts.iang) || !finite(ts.dia_dm) ||
       !finite(ts.dir_dr) || !finite(ts.diang_daa))
     return kBadTemperature;
   // nor so large that the sky sentinel's pairs would survive: their reject exponential must
   // reach the clamp (with half the sentinel's distance to spare for the centre's depth)
-  const T sky_reach = (T(-0.5) * Constants<T>::sky - it.reject) * it.ts.ir;
+  const T sky_reach = (T(-0.5) * Constants<T>::sky - item.reject) * item.ts.ir;
   if (!(sky_reach >= (T)(Constants<T>::lim + 1.0))) return kBadTemperature;
-  v.ia = it.ts.ia, v.ir = it.ts.ir;
+  v.ia = item.ts.ia, v.ir = item.ts.ir;
   // The reflected passes (kernel_sums.h) when their exponentials stay in range.
-  const double span = 2.0 * (double)max_(it.accept * v.ia, it.reject * v.ir);
+  const double span = 2.0 * (double)max_(item.accept * v.ia, item.reject * v.ir);
   rf.on = span <= (double)Constants<T>::reflect_arg - lim - (double)Constants<T>::reflect_margin;
-  rf.c1 = rf.on ? vexp(T(2) * it.accept * v.ia) : T(0);
-  rf.c2 = rf.on ? vexp(T(-2) * it.reject * v.ir) : T(0);
+  rf.c1 = rf.on ? vexp(T(2) * item.accept * v.ia) : T(0);
+  rf.c2 = rf.on ? vexp(T(-2) * item.reject * v.ir) : T(0);
   rf.c1_cap = rf.c1 * Constants<T>::reflect_cap, rf.c2_cap = rf.c2 * Constants<T>::reflect_cap;
   rf.e_cap = (T)__builtin_exp(lim + 1.0);
   return kOk;
