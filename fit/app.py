@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -17,13 +18,19 @@ import numpy as np
 
 from hdao_diff import DEFAULTS, Effects, ParameterError
 
+from ._options import DEFAULT_RESOLUTION, DEFAULT_SPP
 from .baseline import grid_search
-from .objective import Target, param_names, target_from_gbuffer
+from .objective import (
+    Target,
+    counted_pixels,
+    param_names,
+    sample_errors,
+    sample_target,
+    target_from_gbuffer,
+)
+from .pixel_sample import estimate_mean, sample_pixels
 from .report import evaluate, save_report_png, stderr_row, table
-from .solve import FitResult, fit_many, kernel_scale_candidates
-
-DEFAULT_RESOLUTION = (128, 128)
-DEFAULT_SPP = 256
+from .solve import FitResult, fit_many, kernel_scale_candidates, peak_bytes
 
 
 @dataclass
@@ -37,6 +44,8 @@ class Problem:
     radii_px: list[float | None] = field(default_factory=list)
     sidecars: list[dict[str, Any]] = field(default_factory=list)
     renders: list[dict[str, Any]] = field(default_factory=list)  # run.json: scene, view, node
+    #: per view, the pixel budget's sample the ground truth was traced at (empty: none yet)
+    samples: list[Any] = field(default_factory=list)
 
 
 def scene_effects(scene: Any) -> Effects:
@@ -63,33 +72,46 @@ def scene_problem(
     weighting: str = "uniform",
     progress: bool | None = None,
     engine: Any = None,
+    pixels: int | None = None,
+    pixel_seed: int = 0,
 ) -> Problem:
     """Render (or reuse from cache) the views of one scene: here, or on Ray with an `engine`
-    (`fit.cluster.connect`)."""
+    (`fit.cluster.connect`); see `scene_problems` for `pixels`."""
     return scene_problems([name], resolution=resolution, spp=spp, radius=radius, seed=seed,
                           views=views, cache=cache, weighting=weighting, progress=progress,
-                          engine=engine)[0]
+                          engine=engine, pixels=pixels, pixel_seed=pixel_seed)[0]
 
 
 def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION,
                    spp: int = DEFAULT_SPP, radius: float | None = None, seed: int = 0,
                    views: int | None = None, cache: str = "out/cache",
                    weighting: str = "uniform", progress: bool | None = None,
-                   engine: Any = None) -> list[Problem]:
-    """One problem per scene; every (scene, view) render is one task under Ray."""
+                   engine: Any = None, pixels: int | None = None,
+                   pixel_seed: int = 0) -> list[Problem]:
+    """One problem per scene; every (scene, view) render is one task under Ray. With a pixel
+    budget `pixels` (and no `engine`), each view's G-buffer is rendered whole and its AO traced
+    only at the sample the fit will use (`sample_pixels` of its counted pixels, `pixel_seed`),
+    through the cache's sparse store; under Ray the views are rendered whole."""
     from .cluster import RenderRequest, render_views, run_record
     from .scenes import get_scene
 
     scenes = [get_scene(n, views=views) for n in names]
     requests = [RenderRequest(sc, v, resolution, spp, radius, seed)
                 for sc in scenes for v in range(len(sc.views))]
-    gbs = iter(render_views(requests, cache, engine=engine, progress=progress))
+    sampled = pixels is not None and engine is None
+    gbs = iter(render_views(requests, cache, engine=engine, progress=progress)
+               if not sampled else [])
     problems = []
     for scene in scenes:
         effects = scene_effects(scene)
         p = Problem(scene.name, [scene.name], [], [])
         for v in range(len(scene.views)):
-            gb = next(gbs)
+            if sampled:
+                gb, sample = _render_sampled(scene, v, resolution, spp, radius, seed, cache,
+                                             effects, pixels, pixel_seed, progress)
+                p.samples.append(sample)
+            else:
+                gb = next(gbs)
             t = target_from_gbuffer(gb, effects, scene.stem(v), weighting=weighting)
             p.targets.append(t)
             p.view_names.append(scene.stem(v))
@@ -102,6 +124,25 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
     return problems
 
 
+def _render_sampled(scene, view, resolution, spp, radius, seed, cache, effects, budget,
+                    pixel_seed, progress):
+    """(G-buffer, sample): the whole G-buffer, the sample of its counted pixels, AO traced
+    there (a cached full render or sparse store serves what it holds)."""
+    from . import _signals
+    from .groundtruth import render_cached
+
+    _signals.stage("render")
+    kw = dict(cache_dir=cache, progress=progress)
+    base = render_cached(scene, view, resolution, spp, radius, seed,
+                         pixels=np.array([], np.int64), **kw)
+    drawable = counted_pixels(target_from_gbuffer(base, effects, scene.stem(view),
+                                                  weighting="uniform"))
+    sample = sample_pixels(drawable, budget, pixel_seed)
+    gb = render_cached(scene, view, resolution, spp, radius, seed, pixels=sample.pixels, **kw)
+    gb.meta["cached"] = bool(base.meta.get("cached") and gb.meta.get("cached"))
+    return gb, sample
+
+
 def merge(problems: Sequence[Problem]) -> Problem:
     """One shared set over several scenes (their mean error)."""
     out = Problem("+".join(p.label for p in problems), [], [], [])
@@ -112,6 +153,7 @@ def merge(problems: Sequence[Problem]) -> Problem:
         out.radii_px += p.radii_px
         out.sidecars += p.sidecars
         out.renders += p.renders
+        out.samples += p.samples
     return out
 
 
@@ -127,23 +169,35 @@ def run_fit(
     weighting: str = "uniform",
     cache: str = "out/cache",
     ray: str | None = None,
+    pixels: int | None = None,
+    pixel_seed: int = 0,
     **kwargs: Any,
 ) -> list[dict[str, Any]]:
     """Fit the scenes' views: one shared set (default) or one set per scene (`per_scene`).
     `ray` (`local`, `auto`, `HOST:PORT`, `ray://HOST:PORT`; `fit.cluster`) runs each render,
-    and with `per_scene` each fit group, as a Ray task; the shared fit stays here. Other
-    keywords go to `fit_problems`. Returns the params.json contents."""
+    and with `per_scene` each fit group, as a Ray task; the shared fit stays here. `pixels`:
+    a per-view pixel budget (None: every pixel), whose sample alone gets ground-truth AO when
+    rendering here (`scene_problems`). Other keywords go to `fit_problems`. Returns the
+    params.json contents."""
+    from ._render_args import parse_resolution
     from .cluster import connect
+    from .scenes import get_scene
 
     t0 = time.perf_counter()
+    if ray is None or not per_scene:  # the fit runs here: will it fit, before any render
+        w, h = parse_resolution(resolution)
+        counts = [len(get_scene(n, views=views).views) for n in scenes]
+        px = [[w * h] * c for c in counts] if per_scene else [[w * h] * sum(counts)]
+        check_memory(px, (h, w))
     with connect(ray) as engine:
         problems = scene_problems(scenes, resolution=resolution, spp=spp, radius=radius,
                                   seed=seed, views=views, cache=cache, weighting=weighting,
-                                  progress=kwargs.get("progress"), engine=engine)
+                                  progress=kwargs.get("progress"), engine=engine,
+                                  pixels=pixels, pixel_seed=pixel_seed)
         if not per_scene:
             problems = [merge(problems)]
         return fit_problems(problems, per_scene=per_scene, t_start=t0, engine=engine,
-                            **kwargs)
+                            pixels=pixels, pixel_seed=pixel_seed, **kwargs)
 
 
 def run_fit_buffers(
@@ -190,15 +244,29 @@ def fit_problems(
     echo: Any = print,
     t_start: float | None = None,
     engine: Any = None,
+    pixels: int | None = None,
+    pixel_seed: int = 0,
 ) -> list[dict[str, Any]]:
     """Solve (problems of equal shapes together under jax.vmap), then write per problem
     params.json, hdao_constants.hlsl, report.png and run.json: into `out`, or `out/<scene>/`
     with `per_scene` plus a summary table. `loss` (linear or srgb) is what the fit and the grid
     minimise; both errors are reported. Nothing is written for a failed fit. With an
-    `engine` (`fit.cluster.connect`) and `per_scene`, each vmapped group is one Ray task."""
+    `engine` (`fit.cluster.connect`) and `per_scene`, each vmapped group is one Ray task.
+
+    `pixels`: a per-view pixel budget (None: every counted pixel). The scan, the solves, the
+    polish, the standard errors and the grid then run on each view's sample (the problem's own
+    `samples`, else `sample_pixels` of its counted pixels with `pixel_seed`); the report gives
+    the error on the sample with its standard error, and the `mse_*` keys the full-image
+    errors where the reference covers every counted pixel (else the sample's estimates)."""
     t_start = time.perf_counter() if t_start is None else t_start
     if os.path.exists(out) and not os.path.isdir(out):
         raise ParameterError(f"out: {out} exists and is not a directory")
+    for p in problems:
+        check_fittable(p)
+    fitted_on = [fit_views(p, pixels, pixel_seed) for p in problems]
+    if engine is None or not per_scene:  # the fit runs in this process
+        check_memory([[_scored_pixels(t) for t in p.targets] for p in problems],
+                     problems[0].targets[0].shape)
     width = problems[0].targets[0].shape[1]
     if kernel_scale is not None:
         candidates = [tuple(float(v) for v in kernel_scale)]
@@ -207,33 +275,173 @@ def fit_problems(
         known = [r for p in problems for r in p.radii_px if r is not None]
         candidates = kernel_scale_candidates(float(np.median(known)) if known else None,
                                              quality, width)
+    candidates = _within_bound(candidates)
+    from . import _signals
     from .cluster import fit_many_on
 
+    _signals.stage("solve")
     solve_many = fit_many if engine is None or not per_scene else fit_many_on(engine)
-    results = solve_many([p.targets for p in problems], candidates, quality=quality,
+    results = solve_many(fitted_on, candidates, quality=quality,
                        solver=solver, loss=loss, progress=progress)
     failed = [f"{p.label} ({r.solver_result})"
               for p, r in zip(problems, results, strict=True) if not r.ok]
     if failed:
         raise RuntimeError(f"fit failed for {', '.join(failed)}; nothing was written")
-    written, summary = [], []
-    for p, r in zip(problems, results, strict=True):
+    _signals.stage("report")
+    written, summary, outputs, lines = [], [], [], []
+    for p, r, views in zip(problems, results, fitted_on, strict=True):
         d = os.path.join(out, p.label) if per_scene else out
-        params, rows = _report(p, r, grid=grid, out=d, progress=progress, echo=echo,
-                               candidates=candidates, t_start=t_start)
-        written.append(params)
-        summary.append((p.label, params, rows))
+        rep = _report(p, r, views, grid=grid, out=d, progress=progress, candidates=candidates,
+                      t_start=t_start, budget=pixels, pixel_seed=pixel_seed)
+        written.append(rep.params)
+        summary.append((p.label, rep.params, rep.rows))
+        outputs += rep.outputs
+        lines += rep.lines
     if per_scene:
-        text = _summary(summary)
         from .exr import write_text
 
-        write_text(os.path.join(out, "summary.md"), text)
-        echo(text)
+        text = _summary(summary)
+        outputs.append((os.path.join(out, "summary.md"), lambda path: write_text(path, text)))
+        lines.append(text)
+    from ._commit import commit
+
+    _signals.stage("write")
+    commit(outputs)  # every output at once, after everything above succeeded
+    for line in lines:
+        echo(line)
     return written
 
 
-def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, t_start):
+def fit_views(p: Problem, budget: int | None, seed: int = 0) -> list[Target]:
+    """The targets the fit runs on: each view on its pixel sample (drawn here, from its
+    counted pixels, where the problem has none yet), or the whole view where the sample is
+    every counted pixel (so an all-pixels fit stays what it was). Fills `p.samples`."""
+    if not p.samples:
+        p.samples = [sample_pixels(counted_pixels(t), budget, seed) for t in p.targets]
+    return [t if len(s) == s.pixels_total else sample_target(t, s.pixels)
+            for t, s in zip(p.targets, p.samples, strict=True)]
+
+
+def covers_image(t: Target) -> bool:
+    """The reference has AO at every counted pixel (an engine's buffers, a full render)."""
+    return bool(np.isfinite(np.asarray(t.ao)[counted_pixels(t)]).all())
+
+
+def sample_mse(targets: Sequence[Target], samples: Sequence[Any], params, kernel_scale,
+               quality: int) -> dict[str, float]:
+    """The full-image hard MSE (linear, sRGB) estimated from the sampled views, mean over
+    views, with standard errors (`fit.pixel_sample.estimate_mean`; 0 on a whole view)."""
+    out: dict[str, float] = {}
+    for key, loss in (("mse", "linear"), ("mse_srgb", "srgb")):
+        ests = [estimate_mean(s, sample_errors(t, params, kernel_scale, quality, loss))
+                if t.pixels is not None else None for t, s in zip(targets, samples, strict=True)]
+        whole = [np.mean(sample_errors(t, params, kernel_scale, quality, loss)[
+            np.asarray(t.counted)]) for t, e in zip(targets, ests, strict=True) if e is None]
+        n = len(targets)
+        out[key] = float(sum(e.value for e in ests if e is not None) + sum(whole)) / n
+        out[f"{key}_se"] = math.sqrt(sum(e.se**2 for e in ests if e is not None)) / n
+    return out
+
+
+def check_fittable(p: Problem) -> None:
+    """A view whose depth is one value over its counted pixels: HDAO occludes nothing there at
+    any parameters, so nothing could be fitted (and every error ratio would be 0 / 0)."""
+    for name, t in zip(p.view_names, p.targets, strict=True):
+        z = np.asarray(t.z)[np.asarray(t.counted)]
+        if z.size and float(z.max()) == float(z.min()):
+            raise ParameterError(f"{name}: the depth is constant ({float(z[0]):g}) over every "
+                                 "counted pixel: HDAO occludes nothing at any parameters, so "
+                                 "there is nothing to fit")
+
+
+def available_memory() -> int:
+    """Bytes this process may still allocate: MemAvailable, else the physical memory."""
+    with contextlib.suppress(OSError, ValueError):
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def _scored_pixels(t: Target) -> int:
+    """The pixels a view's errors are taken at: its pixel sample's, else the whole image's."""
+    sample = getattr(t, "pixels", None)
+    return int(np.size(sample)) if sample is not None else int(np.prod(t.shape))
+
+
+def check_memory(pixels: Sequence[Sequence[int]], shape: tuple[int, int]) -> None:
+    """Refuse, before anything is rendered or solved, a fit whose estimated peak memory
+    (`fit.solve.peak_bytes`, from the pixels each view scores) exceeds what this machine has
+    free. `shape` (H, W) is the views' size, for the message."""
+    need = peak_bytes(pixels)
+    free = available_memory()
+    if need > free:
+        h, w = shape
+        views = sum(len(v) for v in pixels)
+        raise ParameterError(
+            f"resolution: fitting {views} view(s) at {w}x{h} needs about {need / 2**30:.1f} GiB "
+            f"of memory, and {free / 2**30:.1f} GiB is available; fit at a lower --resolution "
+            "(the need grows with the pixel count) or fewer views"
+        )
+
+
+def _within_bound(candidates):
+    from ._options import MAX_KERNEL_SCALE, MAX_SIDE
+
+    kept = [c for c in candidates if max(c) <= MAX_KERNEL_SCALE]
+    if not kept:
+        raise ParameterError(
+            f"kernel_scale: every candidate ({', '.join(f'{c[0]:g}' for c in candidates)}) "
+            f"exceeds {MAX_KERNEL_SCALE:g}, where the pattern reaches past a {MAX_SIDE}-pixel "
+            "image: check --radius and --fov (the AO radius projected to pixels)"
+        )
+    return kept
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else math.nan
+
+
+@dataclass
+class _Report:
+    """One problem's report: params.json's contents, the table rows, the files to write (the
+    completion marker params.json last) and the lines to print once they are written."""
+
+    params: dict[str, Any]
+    rows: list[dict[str, Any]]
+    outputs: list[Any]
+    lines: list[str]
+
+
+def _evaluate(p: Problem, views: Sequence[Target], params, ks, q):
+    """(hard AO images, metrics, sample estimates or None) of one parameter set: the metrics
+    over every counted pixel where the reference covers them all, else the mse keys are the
+    sample's estimates (and there is no SSIM); the estimates whenever the fit ran on samples."""
+    images, m = evaluate(p.targets, params, ks, q)
+    if all(t.pixels is None for t in views):
+        return images, m, None
+    est = sample_mse(views, p.samples, params, ks, q)
+    if not all(covers_image(t) for t in p.targets):
+        m = {"mse": est["mse"], "mse_srgb": est["mse_srgb"],
+             "psnr": 10.0 * math.log10(1.0 / est["mse"]) if est["mse"] > 0 else math.inf}
+    return images, m, est
+
+
+def _pixel_record(p: Problem, budget: int | None, seed: int) -> dict[str, Any]:
+    """The pixel budget's record (run.json, params.json's report): totals over views."""
+    return {"pixel_budget": "all" if budget is None else int(budget),
+            "pixels_fitted": int(sum(len(s) for s in p.samples)),
+            "pixels_total": int(sum(s.pixels_total for s in p.samples)),
+            "pixel_seed": int(seed), "pixel_segment": int(p.samples[0].segment),
+            "mse_of": ("image" if all(covers_image(t) for t in p.targets)
+                       else "sample estimate")}
+
+
+def _report(p: Problem, r: FitResult, views: Sequence[Target], *, grid, out, progress,
+            candidates, t_start, budget: int | None = None, pixel_seed: int = 0) -> _Report:
     from hdao_diff import save_params
+    from hdao_diff.shaders import shader_texts
 
     from .exr import write_json, write_text
     from .hlsl import hlsl_constants
@@ -241,8 +449,9 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
     names = param_names(p.targets)
     default = {n: DEFAULTS[n] for n in names}
     ks, q = r.kernel_scale, r.quality
-    img_d, m_d = evaluate(p.targets, default, ks, q)
-    img_f, m_f = evaluate(p.targets, r.params, ks, q)
+    img_d, m_d, e_d = _evaluate(p, views, default, ks, q)
+    img_f, m_f, e_f = _evaluate(p, views, r.params, ks, q)
+    estimates = {"default": e_d, "fitted": e_f}
     rows = [
         {"method": "default", "params": default, **m_d},
         {"method": f"fitted ({r.solver})", "params": r.params, **m_f, "steps": r.steps,
@@ -250,8 +459,8 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
     ]
     g = None
     if grid:
-        g = grid_search(p.targets, ks, quality=q, loss=r.loss, progress=progress)
-        _, m_g = evaluate(p.targets, g.params, ks, q)
+        g = grid_search(views, ks, quality=q, loss=r.loss, progress=progress)
+        _, m_g, estimates["grid"] = _evaluate(p, views, g.params, ks, q)
         rows.append({"method": "grid", "params": g.params, **m_g,
                      "evaluations": g.evaluations, "seconds": g.seconds})
     rows.insert(2, stderr_row(r.params, r.stderr, r.undetermined))
@@ -278,31 +487,51 @@ def _report(p: Problem, r: FitResult, *, grid, out, progress, echo, candidates, 
         params.update(mse_grid=m_g["mse"], mse_srgb_grid=m_g["mse_srgb"],
                       evaluations_grid=g.evaluations,
                       seconds_grid=g.seconds)
+    pixels = _pixel_record(p, budget, pixel_seed)
+    # mse_sample_fitted, mse_sample_fitted_se, mse_srgb_sample_fitted, ...
+    params["report"] = {**pixels, **{
+        f"{k.removesuffix('_se')}_sample_{method}{'_se' if k.endswith('_se') else ''}": v
+        for method, e in estimates.items() if e is not None for k, v in e.items()}}
     hlsl = hlsl_constants(params, p.scenes)
-    os.makedirs(out, exist_ok=True)
-    save_report_png(os.path.join(out, "report.png"), p.targets, img_d, img_f, p.view_names,
-                    title=f"HDAO fit: {', '.join(p.scenes)}  quality {q}  kernel scale "
-                    f"{ks[0]:g}")
-    write_text(os.path.join(out, "hdao_constants.hlsl"), hlsl)
-    write_json(os.path.join(out, "run.json"), {
+    run = {
         "scenes": list(p.scenes), "views": p.view_names, "quality": q, "solver": r.solver,
         "kernel_scale_candidates": [list(c) for c in candidates], "searched": r.searched,
         "stages": [vars(s) for s in r.stages], "mse_views_fitted": r.mse_views,
         "renders": list(p.renders),
+        "pixels": {**pixels, "views": [s.record() for s in p.samples]},
         "seconds_total": time.perf_counter() - t_start,
-    })
-    save_params(os.path.join(out, "params.json"), params)  # last: its presence means done
-    echo(f"== {', '.join(p.scenes)} ({len(p.targets)} view(s), {w}x{h})")
-    echo(table(rows))
-    echo(f"kernel scale {ks[0]:g} x {ks[1]:g} at {w}x{h} (searched "
-         f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {r.solver_result}")
+    }
+    title = f"HDAO fit: {', '.join(p.scenes)}  quality {q}  kernel scale {ks[0]:g}"
+    outputs = [
+        (os.path.join(out, "report.png"),
+         lambda path: save_report_png(path, p.targets, img_d, img_f, p.view_names, title=title)),
+        (os.path.join(out, "hdao_constants.hlsl"), lambda path: write_text(path, hlsl)),
+        *((os.path.join(out, name), lambda path, text=text: write_text(path, text)) for name, text
+          in shader_texts(params, mask=any(t.effects.mask for t in p.targets)).items()),
+        (os.path.join(out, "run.json"), lambda path: write_json(path, run)),
+        (os.path.join(out, "params.json"), lambda path: save_params(path, params)),  # last
+    ]
     key = "mse_srgb" if r.loss == "srgb" else "mse"  # the grid against the fit in its loss
-    vs_grid = f", {m_f[key] / m_g[key]:.4f}x the grid's {r.loss} error" if g is not None else ""
-    echo(f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
-         f"{m_f['mse'] / m_d['mse']:.2f}x{vs_grid} (loss {r.loss}); wrote {out}/params.json, "
-         "hdao_constants.hlsl, report.png")
-    echo(hlsl)
-    return params, rows
+    vs_grid = (f", {_ratio(m_f[key], m_g[key]):.4f}x the grid's {r.loss} error"
+               if g is not None else "")
+    lines = [
+        f"== {', '.join(p.scenes)} ({len(p.targets)} view(s), {w}x{h})",
+        table(rows),
+        f"kernel scale {ks[0]:g} x {ks[1]:g} at {w}x{h} (searched "
+        f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {r.solver_result}",
+        f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
+        f"{_ratio(m_f['mse'], m_d['mse']):.2f}x{vs_grid} (loss {r.loss}); wrote "
+        f"{out}/params.json, hdao_constants.hlsl, report.png",
+        hlsl,
+    ]
+    if e_f is not None:
+        on = ", ".join(f"{e['mse']:.6f} +- {e['mse_se']:.2g} ({m})"
+                       for m, e in estimates.items() if e is not None)
+        lines.insert(4, f"pixel budget {pixels['pixel_budget']} a view: fitted on "
+                     f"{pixels['pixels_fitted']} of {pixels['pixels_total']} pixels (seed "
+                     f"{pixel_seed}); hard MSE on the sample {on}; the MSE above is the "
+                     f"{'full image' if pixels['mse_of'] == 'image' else 'sample estimate'}")
+    return _Report(params, rows, outputs, lines)
 
 
 def _summary(summary) -> str:
@@ -312,7 +541,7 @@ def _summary(summary) -> str:
     for label, params, _ in summary:
         has = "mse_grid" in params
         grid = f"{params['mse_grid']:.6f}" if has else "-"
-        ratio = f"{params['mse_fitted'] / params['mse_grid']:.4f}" if has else "-"
+        ratio = f"{_ratio(params['mse_fitted'], params['mse_grid']):.4f}" if has else "-"
         evals = f"{params['evaluations']} / {params['evaluations_grid'] if has else '-'}"
         secs = f"{params['seconds']:.1f} / " + (f"{params['seconds_grid']:.1f}" if has else "-")
         lines.append(f"| {label} | {params['loss']} | {params['mse_default']:.6f} | "

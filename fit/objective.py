@@ -19,6 +19,8 @@ import numpy as np
 import hdao_diff.jax as hdj
 from hdao_diff import ACCEPT_FLOOR, NORMAL_PARAMS, Effects, ParameterError, from_unconstrained
 
+from ._options import LOSSES
+
 #: Parameter order of the fit's unconstrained vector.
 BASE_PARAMS = ("reject_radius", "accept_radius", "intensity")
 
@@ -26,8 +28,6 @@ BASE_PARAMS = ("reject_radius", "accept_radius", "intensity")
 #: where every ray agreed (var 0) would get infinite weight.
 VAR_FLOOR = 1e-4
 
-#: What the error compares: AO itself, or AO after the sRGB transfer (what a viewer sees).
-LOSSES = ("linear", "srgb")
 
 #: The soft accept test's temperature is kept at or above this many depth-noise standard
 #: deviations: a sharper test than the data's own noise would fit the noise.
@@ -64,6 +64,10 @@ class Target(eqx.Module):
     ao: ground-truth AO. weight: per-pixel residual weight (0 on sky and masked pixels).
     normals: (3, H, W) or None. mask: bool (H, W), True where HDAO applies, or None.
     effects: the declared effects (static: part of the compiled structure).
+    pixels: None (ao and weight are (H, W) images), or a pixel budget's sample
+    (`sample_target`): (N,) int32 flat indices ``row * W + col``, ao and weight then (N,) at
+    those pixels; z, normals and mask stay whole (each pixel gathers its neighbours), and every
+    evaluation of the op returns the AO at the sample only.
     """
 
     z: Any
@@ -72,6 +76,7 @@ class Target(eqx.Module):
     normals: Any = None
     mask: Any = None
     effects: Effects = eqx.field(static=True, default=Effects())
+    pixels: Any = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -94,7 +99,8 @@ def stack_targets(groups: Sequence[Sequence[Target]]) -> list[Target]:
 
 def stackable(groups: Sequence[Sequence[Target]]) -> bool:
     """True when every problem has the same views' shapes and effects (so one vmap serves)."""
-    sig = lambda g: [(t.shape, t.effects, t.normals is None, t.mask is None) for t in g]
+    sig = lambda g: [(t.shape, t.effects, t.normals is None, t.mask is None,
+                      None if t.pixels is None else len(t.pixels)) for t in g]
     return len({repr(sig(g)) for g in groups}) == 1
 
 
@@ -129,8 +135,12 @@ def target_from_gbuffer(
         normals = np.ascontiguousarray(gb.normals, np.float32)
     w = counted.astype(np.float32)
     if weighting == "inverse_variance":
-        w = w / (np.asarray(gb.ao_var, np.float32) + np.float32(var_floor))
-        w = w / max(float(w[counted].mean()), 1e-30) if counted.any() else w
+        # AO traced at a pixel sample only (NaN elsewhere): weighted there, normalised over
+        # the traced pixels; the others keep weight 1 (counted, never fitted)
+        var = np.asarray(gb.ao_var, np.float32)
+        traced = counted & np.isfinite(var)
+        w = np.where(traced, w / (np.where(traced, var, 0) + np.float32(var_floor)), w)
+        w = np.where(traced, w / max(float(w[traced].mean()), 1e-30), w) if traced.any() else w
     if not counted.any():
         raise ParameterError(f"{name}: no valid, unmasked pixel to fit")
     return Target(
@@ -141,6 +151,21 @@ def target_from_gbuffer(
         mask=mask,
         effects=effects,
     )
+
+
+def counted_pixels(t: Target) -> np.ndarray:
+    """(H, W) bool: the pixels a whole-image target's error is measured on (and a pixel budget
+    may draw)."""
+    return np.asarray(t.weight) > 0
+
+
+def sample_target(t: Target, pixels: Any) -> Target:
+    """The target on a pixel sample: ao and weight at the (N,) sorted flat indices `pixels`
+    (all counted), the depth, normals and mask whole; see `Target`."""
+    idx = np.asarray(pixels, np.int64)
+    take = lambda a: np.ascontiguousarray(np.asarray(a).reshape(-1)[idx])
+    return Target(z=t.z, ao=take(t.ao), weight=take(t.weight), normals=t.normals, mask=t.mask,
+                  effects=t.effects, pixels=idx.astype(np.int32))
 
 
 def param_names(targets: Sequence[Target]) -> tuple[str, ...]:
@@ -195,8 +220,9 @@ def view_ao(
     temperature: Any = None,
     kernel: str | None = None,
 ) -> jax.Array:
-    """HDAO of one target with its declared effects only (JAX, unbatched); `kernel` as
-    `hdao_diff.jax.hdao` takes it (None: its own choice)."""
+    """HDAO of one target with its declared effects only (JAX, unbatched): (H, W), or (N,) at
+    a sampled target's pixels; `kernel` as `hdao_diff.jax.hdao` takes it (None: its own
+    choice)."""
     kw: dict[str, Any] = {}
     if t.effects.normals:
         kw.update(
@@ -208,6 +234,8 @@ def view_ao(
         kw["mask"] = t.mask
     if kernel is not None:
         kw["kernel"] = kernel
+    if t.pixels is not None:
+        kw["pixels"] = t.pixels
     return hdj.hdao(
         t.z,
         params["reject_radius"],
@@ -247,6 +275,14 @@ def residuals(
         err = encode(ao, loss) - encode(t.ao, loss)
         out.append((err * jnp.sqrt(t.weight) * scale).reshape(-1))
     return jnp.concatenate(out)
+
+
+def sample_errors(t: Target, params: Mapping[str, Any], kernel_scale: tuple[float, float],
+                  quality: int, loss: str = "linear") -> np.ndarray:
+    """Hard-mode squared errors in `loss` at a sampled target's pixels, (N,) float64 (what
+    `fit.pixel_sample.estimate_mean` turns into a full-image MSE and its standard error)."""
+    ao = np.asarray(view_ao(t, params, kernel_scale, quality, None), np.float64)
+    return (encode(ao, loss, np) - encode(np.asarray(t.ao, np.float64), loss, np)) ** 2
 
 
 def hard_mse(

@@ -17,10 +17,12 @@ import numpy as np
 import optimistix as optx
 from tqdm import tqdm  # plain: tqdm.auto warns in kernels without ipywidgets
 
-from hdao_diff import DEFAULTS, ParameterError, to_unconstrained
+from hdao_diff import DEFAULTS, PARAM_NAMES, QUALITIES, ParameterError, to_unconstrained
+from hdao_diff.pattern import RINGS
 
 from . import polish as _polish
-from .baseline import coarse_scan, hard_scorer
+from ._options import SOLVERS
+from .baseline import CHUNK, PROFILE_POINTS, coarse_scan, hard_scorer
 from .objective import (
     Target,
     check_loss,
@@ -34,11 +36,11 @@ from .objective import (
 )
 from .sensitivity import standard_errors
 
-SOLVERS = ("lm", "gn", "dogleg", "bfgs")
 #: Temperatures of the continuation, relative to each radius (see hdao_diff soft mode).
 TEMPERATURES = (0.3, 0.05)
-#: Extent in texels of the outermost ring at kernel scale 1, per quality (ring offsets 1,3,5,7).
-RING_EXTENT = {1: 1.5, 2: 3.5, 3: 5.5, 4: 7.5}
+#: Extent in texels of the outermost ring at kernel scale 1, per quality: its farthest gather
+#: offset (Chebyshev) plus half a texel, to the middle of the gather's 2x2 quad.
+RING_EXTENT = {q: max(max(abs(x), abs(y)) for x, y in RINGS[q - 1]) + 0.5 for q in QUALITIES}
 #: Multipliers of the projected-radius scale that the scan tries.
 SCALE_FACTORS = (0.6, 1.0, 1.6)
 #: Starts solved together: the best points of the coarse scan, one per reject radius.
@@ -52,6 +54,18 @@ NOISE_ANCHORS = (0.1, 10.0)
 #: The optimistix results a stage reports by name (any other as "failed").
 _RESULT_NAMES = ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence",
                  "singular", "breakdown", "stagnation", "max_steps_reached")
+
+
+def peak_bytes(pixels: Sequence[Sequence[int]]) -> int:
+    """About the peak memory of a fit of problems whose views score `pixels` pixels each (per
+    view, per problem): the larger of the profiled hard scorer on the largest problem (`CHUNK`
+    rows at once, each holding `PROFILE_POINTS` candidate AO images beside its op output and
+    error, float32) and the solve (every start of every problem holds its residuals and their
+    Jacobian, one column per parameter, and as much again in the solver's work)."""
+    total = [sum(views) for views in pixels]
+    scorer = 4 * max(total) * CHUNK * (PROFILE_POINTS + 2)
+    solve = 4 * sum(total) * STARTS * (len(PARAM_NAMES) + 1) * 2
+    return max(scorer, solve)
 
 
 def make_solver(name: str, rtol: float = 1e-3, atol: float = 1e-6):

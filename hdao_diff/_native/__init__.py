@@ -95,6 +95,9 @@ class Config(ctypes.Structure):
         ("has_mask", ctypes.c_int32),
         ("soft", ctypes.c_int32),
         ("n_threads", ctypes.c_int32),
+        ("has_pixels", ctypes.c_int32),
+        ("n_pixels", ctypes.c_int64),
+        ("pixels", _P),
     ]
 
 
@@ -261,5 +264,6 @@ from .numpy_binding import (  # noqa: E402, F401
     forward,
     jvp,
     params_vector,
+    pixel_config,
     vjp,
 )

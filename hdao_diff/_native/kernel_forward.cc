@@ -15,15 +15,17 @@ template <class T> void forward_task(void* ctx, int64_t t, int slot) {
   for (int i = tr.r0; i < tr.r1; ++i) {
     const int64_t o = (int64_t)i * call.W;
     const T* occr = R.occ_tile + (int64_t)(i - tr.r0) * call.W;
-    for (int j = 0; j < call.W; ++j) {
-      T occ = occr[j];
-      const T G = call.normals ? gate_at(call, i, j).G : T(1);
-      if (call.res) call.res[o + j] = occ, call.res[call.HW + o + j] = G;
-      if (call.normals) occ = occ * G;
-      const T x = occ * call.item.scale;
-      const T ao = T(1) - clamp_(x, T(0), T(1));
-      call.ao[o + j] = keep_at(call, o + j) ? ao : T(1);
-    }
+    for (const Window& win : row_windows(call, i))
+      for (int j = win.cols.lo; j < win.cols.hi; ++j) {
+        const int64_t out = win.out + j;
+        T occ = occr[j];
+        const T G = call.normals ? gate_at(call, i, j).G : T(1);
+        if (call.res) call.res[out] = occ, call.res[call.n_out + out] = G;
+        if (call.normals) occ = occ * G;
+        const T x = occ * call.item.scale;
+        const T ao = T(1) - clamp_(x, T(0), T(1));
+        call.ao[out] = keep_at(call, o + j) ? ao : T(1);
+      }
   }
 }
 
@@ -45,8 +47,8 @@ template <class T> int32_t forward(HDAO_FORWARD_ARGS(T)) {
   for (int64_t b = 0; b < batch; ++b) {
     const int32_t st = set_item(call, b, s, z, n, m, p);
     if (st) return st;
-    call.ao = ao + b * call.HW;
-    call.res = res ? res + b * 2 * call.HW : nullptr;
+    call.ao = ao + b * call.n_out;
+    call.res = res ? res + b * 2 * call.n_out : nullptr;
     call.unit_normals = b == 0 || s.normals != 0;  // unit normals shared across the batch
     parallel_for(call.n_threads, call.n_tiles, prep_task<T>, &call);
     parallel_for(call.n_threads, call.n_tiles, forward_task<T>, &call);
