@@ -96,7 +96,7 @@ format: clang-format
 
 # The native kernel under ASan + UBSan: its own build (build/sanitize), loaded by a NumPy-only
 # pytest (HDAO_NATIVE_LIB, libasan preloaded) running the property test (FUZZ_EXAMPLES
-# examples), the edge cases and the bit-identity hashes. A few minutes.
+# examples), the edge cases, the pixel subsets and the bit-identity hashes. A few minutes.
 SAN_DIR := build/sanitize
 FUZZ_EXAMPLES ?= 1500
 .PHONY: sanitize
@@ -108,7 +108,8 @@ sanitize: setup
 	  ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
 	  HDAO_NATIVE_LIB="$$(ls $(abspath $(SAN_DIR))/_lib*.so)" HDAO_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) \
 	  $(BIN)/python -m pytest -p no:xdist -p no:cacheprovider -q -k "not torch" \
-	  tests/test_native_fuzz.py tests/test_native_reliability.py tests/test_native_identity.py
+	  tests/test_native_fuzz.py tests/test_native_reliability.py tests/test_native_identity.py \
+	  tests/test_native_pixels.py
 
 study: setup
 	$(BIN)/python -m benchmarks.study $(ARGS)
