@@ -208,13 +208,13 @@ constexpr int kParts = 8;
 enum { P_A, P_R, P_IA, P_IR, P_NS, P_I, P_AA, P_IANG };
 
 // Rows of the reflected passes' exponential buffers: a tile and the rows its B samples lie on.
-template <class T> int64_t exp_rows(const Call<T>& k) {
-  return min_<int64_t>((int64_t)k.tile + k.sample_reach, k.H);
+template <class T> int64_t exp_rows(const Call<T>& call) {
+  return min_<int64_t>((int64_t)call.tile + call.sample_reach, call.H);
 }
 
 // The scratch of one slot at base (null: only its size, in elements).
-template <class T> int64_t scratch_layout(const Call<T>& k, T* base, Scratch<T>* s) {
-  const int64_t W = k.W, tw = (int64_t)k.tile * W;
+template <class T> int64_t scratch_layout(const Call<T>& call, T* base, Scratch<T>* s) {
+  const int64_t W = call.W, tw = (int64_t)call.tile * W;
   int64_t at = 0;
   auto take = [&](T** p, int64_t n) {
     if (s) *p = base + at;
@@ -226,22 +226,22 @@ template <class T> int64_t scratch_layout(const Call<T>& k, T* base, Scratch<T>*
   T** coef[] = {&s->cAz, &s->cBz, &s->cAn, &s->cBn};
   for (T** p : coef) take(p, W);
   take(&s->occ_tile, tw);
-  take(&s->e1, exp_rows(k) * W);
-  take(&s->e2, exp_rows(k) * W);
+  take(&s->e1, exp_rows(call) * W);
+  take(&s->e2, exp_rows(call) * W);
   take(&s->sums, kSums * tw);
-  take(&s->tangent_sums, k.tangent_rows * tw);
+  take(&s->tangent_sums, call.tangent_rows * tw);
   return at;
 }
 
-template <class T> Scratch<T> scratch_of(const Call<T>& k, int slot) {
+template <class T> Scratch<T> scratch_of(const Call<T>& call, int slot) {
   Scratch<T> s;
-  scratch_layout(k, k.scratch + (int64_t)slot * k.slot_size, &s);
+  scratch_layout(call, call.scratch + (int64_t)slot * call.slot_size, &s);
   return s;
 }
 
 // The derivative sums of row offset `off` (elements from the tile's first row).
-template <class T> Sums<T> sums_at(const Call<T>& k, const Scratch<T>& s, int64_t off) {
-  const int64_t tw = (int64_t)k.tile * k.W;
+template <class T> Sums<T> sums_at(const Call<T>& call, const Scratch<T>& s, int64_t off) {
+  const int64_t tw = (int64_t)call.tile * call.W;
   T* b = s.sums + off;
   return {b + kSumC * tw,  b + kSumCn * tw, b + kSumA * tw, b + kSumR * tw,
           b + kSumIa * tw, b + kSumIr * tw, b + kSumNz * tw};
@@ -251,8 +251,8 @@ template <class T> Sums<T> sums_at(const Call<T>& k, const Scratch<T>& s, int64_
 struct TileRows {
   int r0, r1;
 };
-template <class T> TileRows tile_rows(const Call<T>& k, int64_t t) {
-  return {(int)(t * k.tile), (int)min_<int64_t>((t + 1) * k.tile, k.H)};
+template <class T> TileRows tile_rows(const Call<T>& call, int64_t t) {
+  return {(int)(t * call.tile), (int)min_<int64_t>((t + 1) * call.tile, call.H)};
 }
 
 // A sample's offset along an axis of n texels, in 64 bits and clamped to +-n: every read at a
@@ -309,30 +309,30 @@ struct Setup {
 // The windows of every row (`Window`): each whole row, or the runs of consecutive indices in one
 // row of c->pixels (strictly increasing and in range: hdao_native.h's checks). Returns false
 // when out of memory.
-template <class T> bool set_windows(Call<T>& k, Setup& su, const hdao_config* c) {
-  const int64_t W = k.W;
-  k.subset = c->has_pixels != 0;
-  k.n_out = k.subset ? c->n_pixels : k.HW;
+template <class T> bool set_windows(Call<T>& call, Setup& su, const hdao_config* c) {
+  const int64_t W = call.W;
+  call.subset = c->has_pixels != 0;
+  call.n_out = call.subset ? c->n_pixels : call.HW;
   const int64_t* px = c->pixels;
-  int64_t runs = k.H;
-  if (k.subset) {
+  int64_t runs = call.H;
+  if (call.subset) {
     runs = 0;
-    for (int64_t n = 0; n < k.n_out; ++n)
+    for (int64_t n = 0; n < call.n_out; ++n)
       runs += n == 0 || px[n] != px[n - 1] + 1 || px[n] % W == 0;
   }
   su.windows = (Window*)malloc(sizeof(Window) * (size_t)max_<int64_t>(runs, 1));
-  su.row_start = (int64_t*)malloc(sizeof(int64_t) * (size_t)(k.H + 1));
+  su.row_start = (int64_t*)malloc(sizeof(int64_t) * (size_t)(call.H + 1));
   if (!su.windows || !su.row_start) return false;
-  k.windows = su.windows, k.row_start = su.row_start;
-  if (!k.subset) {
-    for (int i = 0; i <= k.H; ++i) su.row_start[i] = i;
-    for (int i = 0; i < k.H; ++i) su.windows[i] = {{0, k.W}, (int64_t)i * W};
+  call.windows = su.windows, call.row_start = su.row_start;
+  if (!call.subset) {
+    for (int i = 0; i <= call.H; ++i) su.row_start[i] = i;
+    for (int i = 0; i < call.H; ++i) su.windows[i] = {{0, call.W}, (int64_t)i * W};
     return true;
   }
   int64_t at = -1;  // the current window
   int row = 0;      // row_start is set up to this row
   su.row_start[0] = 0;
-  for (int64_t n = 0; n < k.n_out; ++n) {
+  for (int64_t n = 0; n < call.n_out; ++n) {
     const int i = (int)(px[n] / W), j = (int)(px[n] % W);
     if (at >= 0 && px[n] == px[n - 1] + 1 && j != 0) {
       su.windows[at].cols.hi = j + 1;
@@ -341,127 +341,129 @@ template <class T> bool set_windows(Call<T>& k, Setup& su, const hdao_config* c)
     while (row < i) su.row_start[++row] = at + 1;
     su.windows[++at] = {{j, j + 1}, n - j};
   }
-  while (row < k.H) su.row_start[++row] = at + 1;
+  while (row < call.H) su.row_start[++row] = at + 1;
   return true;
 }
 
-template <class T> HDAO_INLINE RowWindows row_windows(const Call<T>& k, int i) {
-  return {k.windows + k.row_start[i], k.windows + k.row_start[i + 1]};
+template <class T> HDAO_INLINE RowWindows row_windows(const Call<T>& call, int i) {
+  return {call.windows + call.row_start[i], call.windows + call.row_start[i + 1]};
 }
 
 // Zeroes the evaluated pixels of rows [r0, r1) of a tile-shaped array (row i at (i - r0) * W).
-template <class T> void zero_tile(const Call<T>& k, T* a, int r0, int r1) {
-  if (!k.subset) {
-    memset(a, 0, sizeof(T) * (size_t)(r1 - r0) * k.W);
+template <class T> void zero_tile(const Call<T>& call, T* a, int r0, int r1) {
+  if (!call.subset) {
+    memset(a, 0, sizeof(T) * (size_t)(r1 - r0) * call.W);
     return;
   }
   for (int i = r0; i < r1; ++i)
-    for (const Window& win : row_windows(k, i))
-      memset(a + (int64_t)(i - r0) * k.W + win.cols.lo, 0,
+    for (const Window& win : row_windows(call, i))
+      memset(a + (int64_t)(i - r0) * call.W + win.cols.lo, 0,
              sizeof(T) * (size_t)(win.cols.hi - win.cols.lo));
 }
 
 // Returns false when out of memory.
 template <class T>
-bool setup(Call<T>& k, Setup& su, const hdao_config* c, int n_threads, int64_t n_planes,
+bool setup(Call<T>& call, Setup& su, const hdao_config* c, int n_threads, int64_t n_planes,
            int tangent_rows, int tile) {
-  memset(&k, 0, sizeof(k));
-  k.c = c;
-  k.H = c->h, k.W = c->w;
-  k.HW = (int64_t)c->h * c->w;
-  k.normals = c->has_normals != 0;
-  k.mask = c->has_mask != 0;
-  k.soft = c->soft != 0;
-  k.n_samples = c->n_gathers * 4;
-  su.samples = (Sample*)malloc(sizeof(Sample) * (size_t)max_(k.n_samples, 1));
+  memset(&call, 0, sizeof(call));
+  call.c = c;
+  call.H = c->h, call.W = c->w;
+  call.HW = (int64_t)c->h * c->w;
+  call.normals = c->has_normals != 0;
+  call.mask = c->has_mask != 0;
+  call.soft = c->soft != 0;
+  call.n_samples = c->n_gathers * 4;
+  su.samples = (Sample*)malloc(sizeof(Sample) * (size_t)max_(call.n_samples, 1));
   if (!su.samples) return false;
   for (int g = 0; g < c->n_gathers; ++g)
     for (int l = 0; l < 4; ++l) {
       Sample& s = su.samples[g * 4 + l];
-      s.dx = sample_offset(c->offsets[2 * g], c->lanes[2 * l], k.W);
-      s.dy = sample_offset(c->offsets[2 * g + 1], c->lanes[2 * l + 1], k.H);
+      s.dx = sample_offset(c->offsets[2 * g], c->lanes[2 * l], call.W);
+      s.dy = sample_offset(c->offsets[2 * g + 1], c->lanes[2 * l + 1], call.H);
       s.w = c->weights[4 * g + l];
     }
-  k.samples = su.samples;
-  k.tile = max_(min_(tile, k.H), 1);  // an image shorter than a tile is one tile
-  k.n_tiles = (k.H + k.tile - 1) / k.tile;
-  k.n_threads = (int)min_<int64_t>(n_threads, k.n_tiles);
+  call.samples = su.samples;
+  call.tile = max_(min_(tile, call.H), 1);  // an image shorter than a tile is one tile
+  call.n_tiles = (call.H + call.tile - 1) / call.tile;
+  call.n_threads = (int)min_<int64_t>(n_threads, call.n_tiles);
   if (n_planes > 0) {
-    su.planes = malloc(sizeof(T) * (size_t)(n_planes * k.HW));
+    su.planes = malloc(sizeof(T) * (size_t)(n_planes * call.HW));
     if (!su.planes) return false;
   }
-  k.tangent_rows = max_(tangent_rows, 1);
-  k.sample_reach = 0;
-  for (int i = 0; i < k.n_samples; ++i)
-    k.sample_reach = max_(k.sample_reach, max_(k.samples[i].dy, -k.samples[i].dy));
-  k.slot_size = scratch_layout<T>(k, nullptr, nullptr);
-  su.scratch = malloc(sizeof(T) * (size_t)(k.slot_size * k.n_threads));
-  su.parts = (double*)calloc((size_t)(k.n_tiles * kParts), sizeof(double));
+  call.tangent_rows = max_(tangent_rows, 1);
+  call.sample_reach = 0;
+  for (int i = 0; i < call.n_samples; ++i)
+    call.sample_reach = max_(call.sample_reach, max_(call.samples[i].dy, -call.samples[i].dy));
+  call.slot_size = scratch_layout<T>(call, nullptr, nullptr);
+  su.scratch = malloc(sizeof(T) * (size_t)(call.slot_size * call.n_threads));
+  su.parts = (double*)calloc((size_t)(call.n_tiles * kParts), sizeof(double));
   if (!su.scratch || !su.parts) return false;
-  k.scratch = (T*)su.scratch;
-  k.parts = su.parts;
-  return set_windows(k, su, c);
+  call.scratch = (T*)su.scratch;
+  call.parts = su.parts;
+  return set_windows(call, su, c);
 }
 
 // The batch item b's inputs and derived parameters, or the status that rejects them.
 template <class T>
-int32_t set_item(Call<T>& k, int64_t b, hdao_strides s, const T* z, const T* n, const uint8_t* m,
+int32_t set_item(Call<T>& call, int64_t b, hdao_strides s, const T* z, const T* n, const uint8_t* m,
                  const T* p) {
-  Item<T>& it = k.item;
-  it.z = z + b * s.z;
-  it.n = n ? n + b * s.normals : nullptr;
-  it.m = m ? m + b * s.mask : nullptr;
-  it.p = p + b * s.params;
-  const T* q = it.p;
-  it.reject = q[HDAO_REJECT];
-  it.accept = q[HDAO_ACCEPT];
-  it.inten = q[HDAO_INTENSITY];
-  it.ns = k.normals ? q[HDAO_NORMAL_SCALE] : T(0);
-  it.aa = k.normals ? q[HDAO_ACCEPT_ANGLE] : T(0);
-  it.temp = k.soft ? q[HDAO_TEMPERATURE] : T(0);
-  if (!finite(it.accept) || !finite(it.inten) || !finite(it.ns) || !finite(it.aa)) return kBadParam;
-  if (!(it.reject > T(0)) || !finite(it.reject)) return kBadReject;
-  if (k.soft && (!(it.temp > T(0)) || !finite(it.temp))) return kBadTemperature;
-  it.scale = it.inten / (T)k.c->norm;
-  Valley<T>& v = it.valley;
-  v.a = it.accept;
-  v.r = it.reject;
+  Item<T>& item = call.item;
+  item.z = z + b * s.z;
+  item.n = n ? n + b * s.normals : nullptr;
+  item.m = m ? m + b * s.mask : nullptr;
+  item.p = p + b * s.params;
+  const T* par = item.p;
+  item.reject = par[HDAO_REJECT];
+  item.accept = par[HDAO_ACCEPT];
+  item.inten = par[HDAO_INTENSITY];
+  item.ns = call.normals ? par[HDAO_NORMAL_SCALE] : T(0);
+  item.aa = call.normals ? par[HDAO_ACCEPT_ANGLE] : T(0);
+  item.temp = call.soft ? par[HDAO_TEMPERATURE] : T(0);
+  if (!finite(item.accept) || !finite(item.inten) || !finite(item.ns) || !finite(item.aa))
+    return kBadParam;
+  if (!(item.reject > T(0)) || !finite(item.reject)) return kBadReject;
+  if (call.soft && (!(item.temp > T(0)) || !finite(item.temp))) return kBadTemperature;
+  item.scale = item.inten / (T)call.c->norm;
+  Valley<T>& v = item.valley;
+  v.a = item.accept;
+  v.r = item.reject;
   const double lim = Constants<T>::lim;
   v.lim = (T)lim;
   v.lim1 = (T)(lim + 1.0);
   v.big = (T)(1.0 / Constants<T>::cut);
-  Reflection<T>& rf = it.reflect;
-  if (!k.soft) {
+  Reflection<T>& rf = item.reflect;
+  if (!call.soft) {
     rf.on = false;
     rf.c1 = rf.c2 = rf.c1_cap = rf.c2_cap = rf.e_cap = T(0);
-    it.ts.zero();
+    item.ts.zero();
     v.ia = v.ir = T(0);
     return kOk;
   }
-  it.ts.set(it.accept, it.reject, it.aa, it.temp, (T)k.c->accept_floor, (T)k.c->angle_floor);
+  item.ts.set(item.accept, item.reject, item.aa, item.temp, (T)call.c->accept_floor,
+              (T)call.c->angle_floor);
   // a temperature so small against the radii that an inverse temperature or its derivative
   // overflows T
-  const TemperatureScales<T>& ts = it.ts;
+  const TemperatureScales<T>& ts = item.ts;
   if (!finite(ts.ia) || !finite(ts.ir) || !finite(ts.iang) || !finite(ts.dia_dm) ||
       !finite(ts.dir_dr) || !finite(ts.diang_daa))
     return kBadTemperature;
   // nor so large that the sky sentinel's pairs would survive: their reject exponential must
   // reach the clamp (with half the sentinel's distance to spare for the centre's depth)
-  const T sky_reach = (T(-0.5) * Constants<T>::sky - it.reject) * it.ts.ir;
+  const T sky_reach = (T(-0.5) * Constants<T>::sky - item.reject) * item.ts.ir;
   if (!(sky_reach >= (T)(Constants<T>::lim + 1.0))) return kBadTemperature;
-  v.ia = it.ts.ia, v.ir = it.ts.ir;
+  v.ia = item.ts.ia, v.ir = item.ts.ir;
   // The reflected passes (kernel_sums.h) when their exponentials stay in range.
-  const double span = 2.0 * (double)max_(it.accept * v.ia, it.reject * v.ir);
+  const double span = 2.0 * (double)max_(item.accept * v.ia, item.reject * v.ir);
   rf.on = span <= (double)Constants<T>::reflect_arg - lim - (double)Constants<T>::reflect_margin;
-  rf.c1 = rf.on ? vexp(T(2) * it.accept * v.ia) : T(0);
-  rf.c2 = rf.on ? vexp(T(-2) * it.reject * v.ir) : T(0);
+  rf.c1 = rf.on ? vexp(T(2) * item.accept * v.ia) : T(0);
+  rf.c2 = rf.on ? vexp(T(-2) * item.reject * v.ir) : T(0);
   rf.c1_cap = rf.c1 * Constants<T>::reflect_cap, rf.c2_cap = rf.c2 * Constants<T>::reflect_cap;
   rf.e_cap = (T)__builtin_exp(lim + 1.0);
   return kOk;
 }
 
-template <class T> HDAO_INLINE bool keep_at(const Call<T>& k, int64_t p) {
-  return finite(k.item.z[p]) && (!k.mask || k.item.m[p] != 0);
+template <class T> HDAO_INLINE bool keep_at(const Call<T>& call, int64_t p) {
+  return finite(call.item.z[p]) && (!call.mask || call.item.m[p] != 0);
 }
 
 }  // namespace

@@ -28,15 +28,15 @@ template <class T> struct SampleRows {
 };
 
 template <class T>
-HDAO_INLINE SampleRows<T> sample_rows(const Call<T>& k, int i, const Sample& sm) {
+HDAO_INLINE SampleRows<T> sample_rows(const Call<T>& call, int i, const Sample& sm) {
   SampleRows<T> o;
-  const int64_t W = k.W;
-  o.ra = clamp_index((int64_t)i + sm.dy, k.H), o.rb = clamp_index((int64_t)i - sm.dy, k.H);
-  o.zA = k.z_plane + o.ra * W, o.zB = k.z_plane + o.rb * W;
-  o.nA = k.zn ? k.zn + o.ra * W : nullptr, o.nB = k.zn ? k.zn + o.rb * W : nullptr;
-  const T* u = k.unit_n ? k.unit_n + 2 * k.HW : nullptr;
+  const int64_t W = call.W;
+  o.ra = clamp_index((int64_t)i + sm.dy, call.H), o.rb = clamp_index((int64_t)i - sm.dy, call.H);
+  o.zA = call.z_plane + o.ra * W, o.zB = call.z_plane + o.rb * W;
+  o.nA = call.zn ? call.zn + o.ra * W : nullptr, o.nB = call.zn ? call.zn + o.rb * W : nullptr;
+  const T* u = call.unit_n ? call.unit_n + 2 * call.HW : nullptr;
   o.uA = u ? u + o.ra * W : nullptr, o.uB = u ? u + o.rb * W : nullptr;
-  o.c = interior(sm.dx, k.W);
+  o.c = interior(sm.dx, call.W);
   o.w = (T)sm.w;
   return o;
 }
@@ -68,20 +68,20 @@ HDAO_INLINE void value_cols(int j0, int j1, int dx, int W, const T* zc, const T*
 }
 
 template <class T, bool SOFT, bool NORM>
-void value_row(const Call<T>& k, int i, const Scratch<T>& R) {
-  const int W = k.W;
-  const RowWindows rw = row_windows(k, i);
+void value_row(const Call<T>& call, int i, const Scratch<T>& R) {
+  const int W = call.W;
+  const RowWindows rw = row_windows(call, i);
   for (const Window& win : rw)
     for (int j = win.cols.lo; j < win.cols.hi; ++j) R.occ[j] = T(0);
-  const T* zc = k.z_plane + (int64_t)i * W;
-  const T* nc = NORM ? k.zn + (int64_t)i * W : nullptr;
-  for (int s = 0; s < k.n_samples; ++s) {
-    const int dx = k.samples[s].dx;
-    const SampleRows<T> q = sample_rows(k, i, k.samples[s]);
+  const T* zc = call.z_plane + (int64_t)i * W;
+  const T* nc = NORM ? call.zn + (int64_t)i * W : nullptr;
+  for (int s = 0; s < call.n_samples; ++s) {
+    const int dx = call.samples[s].dx;
+    const SampleRows<T> q = sample_rows(call, i, call.samples[s]);
     for (const Window& win : rw)
       for_columns(q.c, W, win.cols, [&](auto clamp, int j0, int j1) {
         value_cols<T, SOFT, NORM, decltype(clamp)::value>(j0, j1, dx, W, zc, nc, q, R.occ,
-                                                          k.item.valley);
+                                                          call.item.valley);
       });
   }
 }
@@ -135,20 +135,20 @@ HDAO_INLINE void grad_cols(int j0, int j1, int dx, int W, const T* zc, const T* 
 // post(path, sample, row, ra, rb, cols, cA, cB) runs after each sample's columns (JVP
 // tangents, VJP scatter), over the row's windows.
 template <class T, bool NORM, class Post>
-void grad_row(const Call<T>& k, int i, const Sums<T>& S, const Scratch<T>& R, Post& post) {
-  const int W = k.W;
-  const RowWindows rw = row_windows(k, i);
+void grad_row(const Call<T>& call, int i, const Sums<T>& S, const Scratch<T>& R, Post& post) {
+  const int W = call.W;
+  const RowWindows rw = row_windows(call, i);
   T* zero[] = {S.c, S.cn, S.a, S.r, S.ia, S.ir, S.nz};
-  for (T* p : zero) zero_tile(k, p, i, i + 1);
-  const T* zc = k.z_plane + (int64_t)i * W;
-  const T* znc = NORM ? k.zn + (int64_t)i * W : nullptr;
-  for (int s = 0; s < k.n_samples; ++s) {
-    const Sample& sm = k.samples[s];
-    const SampleRows<T> q = sample_rows(k, i, sm);
+  for (T* p : zero) zero_tile(call, p, i, i + 1);
+  const T* zc = call.z_plane + (int64_t)i * W;
+  const T* znc = NORM ? call.zn + (int64_t)i * W : nullptr;
+  for (int s = 0; s < call.n_samples; ++s) {
+    const Sample& sm = call.samples[s];
+    const SampleRows<T> q = sample_rows(call, i, sm);
     for (const Window& win : rw)
       for_columns(q.c, W, win.cols, [&](auto clamp, int j0, int j1) {
         grad_cols<T, NORM, decltype(clamp)::value>(j0, j1, sm.dx, W, zc, znc, q, S, R,
-                                                   k.item.valley);
+                                                   call.item.valley);
       });
     post(0, sm, i, q.ra, q.rb, q.c, R.cAz, R.cBz);
     if (NORM) post(1, sm, i, q.ra, q.rb, q.c, R.cAn, R.cBn);
@@ -175,15 +175,15 @@ HDAO_INLINE void reflect_cols(int j0, int j1, int dx, int W, const T* zu, const 
 
 // Pass 1 of one sample and path at the columns `cols` of row u, into e1, e2 (row u - u0).
 template <class T>
-void reflect_row(const Call<T>& k, const T* src, int dx, int dy, int u, int u0, Cols cols,
+void reflect_row(const Call<T>& call, const T* src, int dx, int dy, int u, int u0, Cols cols,
                  const Scratch<T>& R) {
-  const int W = k.W;
+  const int W = call.W;
   const T* zu = src + (int64_t)u * W;
-  const T* za = src + (int64_t)clamp_index((int64_t)u + dy, k.H) * W;
+  const T* za = src + (int64_t)clamp_index((int64_t)u + dy, call.H) * W;
   T* e1 = R.e1 + (int64_t)(u - u0) * W;
   T* e2 = R.e2 + (int64_t)(u - u0) * W;
   for_columns(interior(dx, W), W, cols, [&](auto clamp, int j0, int j1) {
-    reflect_cols<T, decltype(clamp)::value>(j0, j1, dx, W, zu, za, e1, e2, k.item.valley);
+    reflect_cols<T, decltype(clamp)::value>(j0, j1, dx, W, zu, za, e1, e2, call.item.valley);
   });
 }
 
@@ -191,19 +191,19 @@ void reflect_row(const Call<T>& k, const T* src, int dx, int dy, int u, int u0, 
 // (the pixels' own and their B samples'): rows [u0, u1) whole, or of a pixel subset each
 // window and its B columns (one texel's exponentials are the same wherever they are read).
 template <class T>
-void reflect_exps(const Call<T>& k, const T* src, int dx, int dy, int r0, int r1, int u0, int u1,
+void reflect_exps(const Call<T>& call, const T* src, int dx, int dy, int r0, int r1, int u0, int u1,
                   const Scratch<T>& R) {
-  const int W = k.W;
-  if (!k.subset) {
-    for (int u = u0; u < u1; ++u) reflect_row(k, src, dx, dy, u, u0, {0, W}, R);
+  const int W = call.W;
+  if (!call.subset) {
+    for (int u = u0; u < u1; ++u) reflect_row(call, src, dx, dy, u, u0, {0, W}, R);
     return;
   }
   for (int i = r0; i < r1; ++i)
-    for (const Window& win : row_windows(k, i)) {
-      reflect_row(k, src, dx, dy, i, u0, win.cols, R);
+    for (const Window& win : row_windows(call, i)) {
+      reflect_row(call, src, dx, dy, i, u0, win.cols, R);
       const int64_t b = (int64_t)i - dy;
       const Cols cb = {max_(win.cols.lo - dx, 0), min_(win.cols.hi - dx, W)};
-      if (b >= 0 && b < k.H) reflect_row(k, src, dx, dy, (int)b, u0, cb, R);
+      if (b >= 0 && b < call.H) reflect_row(call, src, dx, dy, (int)b, u0, cb, R);
     }
 }
 
@@ -259,25 +259,25 @@ HDAO_INLINE void reflected_cols(int j0, int j1, int dx, int W, T w, const Reflec
 // A tile's reflected pass: per sample and path, pass 1 (`reflect_exps`) then pass 2 row by
 // row, then post(path, sample, row, ...) (JVP tangents, VJP scatter) when GRAD.
 template <class T, bool NORM, bool OCC, bool GRAD, class Post>
-void reflected_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post& post) {
-  const int W = k.W, H = k.H;
-  const int64_t tw = (int64_t)k.tile * W;
-  if (OCC) zero_tile(k, R.occ_tile, r0, r1);
+void reflected_tile(const Call<T>& call, int r0, int r1, const Scratch<T>& R, Post& post) {
+  const int W = call.W, H = call.H;
+  const int64_t tw = (int64_t)call.tile * W;
+  if (OCC) zero_tile(call, R.occ_tile, r0, r1);
   if (GRAD)
-    for (int a = 0; a < kSums; ++a) zero_tile(k, R.sums + a * tw, r0, r1);
-  const T* u = NORM ? k.unit_n + 2 * k.HW : nullptr;
-  for (int s = 0; s < k.n_samples; ++s) {
-    const Sample& sm = k.samples[s];
+    for (int a = 0; a < kSums; ++a) zero_tile(call, R.sums + a * tw, r0, r1);
+  const T* u = NORM ? call.unit_n + 2 * call.HW : nullptr;
+  for (int s = 0; s < call.n_samples; ++s) {
+    const Sample& sm = call.samples[s];
     const int dx = sm.dx, dy = sm.dy;
     const T w = (T)sm.w;
     const Cols c = interior(dx, W);
     int u0, u1;
     b_rows(r0, r1, dy, H, u0, u1);
     for (int path = 0; path < (NORM ? 2 : 1); ++path) {
-      const T* src = path ? k.zn : k.z_plane;
-      reflect_exps(k, src, dx, dy, r0, r1, u0, u1, R);
+      const T* src = path ? call.zn : call.z_plane;
+      reflect_exps(call, src, dx, dy, r0, r1, u0, u1, R);
       for (int i = r0; i < r1; ++i) {
-        const RowWindows rw = row_windows(k, i);
+        const RowWindows rw = row_windows(call, i);
         if (rw.empty()) continue;
         const int64_t rbr = (int64_t)i - dy;
         const bool refl = rbr >= 0 && rbr < H;
@@ -289,7 +289,7 @@ void reflected_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post&
         q.eB1 = R.e1 + (rb - u0) * W, q.eB2 = R.e2 + (rb - u0) * W;
         q.uA = NORM ? u + ra * W : nullptr, q.uB = NORM ? u + rb * W : nullptr;
         q.occ = R.occ_tile + off;
-        q.S = sums_at(k, R, off);
+        q.S = sums_at(call, R, off);
         auto row = [&](auto path1) {
           constexpr bool P1 = decltype(path1)::value;
           for (const Window& win : rw)
@@ -297,10 +297,10 @@ void reflected_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post&
               constexpr bool CL = decltype(clamp)::value;
               if (!CL && refl)  // the twin pixel is inside the image: reflected
                 reflected_cols<T, GRAD, P1, OCC, true, false>(j0, j1, dx, W, w, q, R.cAz, R.cBz,
-                                                              k.item);
+                                                              call.item);
               else
                 reflected_cols<T, GRAD, P1, OCC, false, CL>(j0, j1, dx, W, w, q, R.cAz, R.cBz,
-                                                            k.item);
+                                                            call.item);
             });
         };
         if (path)
@@ -320,34 +320,34 @@ struct NoPost {
   template <class... A> HDAO_INLINE void operator()(A...) {}
 };
 
-template <class T> void occ_row(const Call<T>& k, int i, const Scratch<T>& R) {
-  if (k.soft) {
-    if (k.normals)
-      value_row<T, true, true>(k, i, R);
+template <class T> void occ_row(const Call<T>& call, int i, const Scratch<T>& R) {
+  if (call.soft) {
+    if (call.normals)
+      value_row<T, true, true>(call, i, R);
     else
-      value_row<T, true, false>(k, i, R);
+      value_row<T, true, false>(call, i, R);
   } else {
-    if (k.normals)
-      value_row<T, false, true>(k, i, R);
+    if (call.normals)
+      value_row<T, false, true>(call, i, R);
     else
-      value_row<T, false, false>(k, i, R);
+      value_row<T, false, false>(call, i, R);
   }
 }
 
 // The occlusion sums of rows [r0, r1) into R.occ_tile.
-template <class T> void occ_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R) {
-  if (k.soft && k.item.reflect.on) {
+template <class T> void occ_tile(const Call<T>& call, int r0, int r1, const Scratch<T>& R) {
+  if (call.soft && call.item.reflect.on) {
     NoPost post;
-    if (k.normals)
-      reflected_tile<T, true, true, false>(k, r0, r1, R, post);
+    if (call.normals)
+      reflected_tile<T, true, true, false>(call, r0, r1, R, post);
     else
-      reflected_tile<T, false, true, false>(k, r0, r1, R, post);
+      reflected_tile<T, false, true, false>(call, r0, r1, R, post);
     return;
   }
   for (int i = r0; i < r1; ++i) {
-    occ_row(k, i, R);
-    for (const Window& win : row_windows(k, i))
-      memcpy(R.occ_tile + (int64_t)(i - r0) * k.W + win.cols.lo, R.occ + win.cols.lo,
+    occ_row(call, i, R);
+    for (const Window& win : row_windows(call, i))
+      memcpy(R.occ_tile + (int64_t)(i - r0) * call.W + win.cols.lo, R.occ + win.cols.lo,
              sizeof(T) * (size_t)(win.cols.hi - win.cols.lo));
   }
 }
@@ -355,14 +355,14 @@ template <class T> void occ_tile(const Call<T>& k, int r0, int r1, const Scratch
 // The derivative sums of rows [r0, r1) into the tile sums, and (OCC) the value into
 // occ_tile: reflected when the temperature allows, else row by row (`grad_row`).
 template <class T, bool NORM, bool OCC, class Post>
-void grad_tile(const Call<T>& k, int r0, int r1, const Scratch<T>& R, Post& post) {
-  if (k.item.reflect.on) {
-    reflected_tile<T, NORM, OCC, true>(k, r0, r1, R, post);
+void grad_tile(const Call<T>& call, int r0, int r1, const Scratch<T>& R, Post& post) {
+  if (call.item.reflect.on) {
+    reflected_tile<T, NORM, OCC, true>(call, r0, r1, R, post);
     return;
   }
-  if (OCC) occ_tile(k, r0, r1, R);
+  if (OCC) occ_tile(call, r0, r1, R);
   for (int i = r0; i < r1; ++i)
-    grad_row<T, NORM>(k, i, sums_at(k, R, (int64_t)(i - r0) * k.W), R, post);
+    grad_row<T, NORM>(call, i, sums_at(call, R, (int64_t)(i - r0) * call.W), R, post);
 }
 
 }  // namespace
