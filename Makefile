@@ -88,7 +88,8 @@ clang-format:
 lint: setup clang-format
 	$(BIN)/ruff check .
 	$(CLANG_FORMAT) --dry-run --Werror $(CXX_SRC)
-# DUPLICATE-CODE CHECK: its command goes here, as one more recipe line of `lint`.
+	# repeated code (6+ lines, settings in pyproject.toml): pylint exits non-zero on a block
+	$(BIN)/python -m pylint --disable=all --enable=duplicate-code --score=n hdao_diff fit tests
 
 # Rewrites the C++ sources in the committed style.
 format: clang-format
@@ -101,9 +102,9 @@ SAN_DIR := build/sanitize
 FUZZ_EXAMPLES ?= 1500
 .PHONY: sanitize
 sanitize: setup
-	cmake -S . -B $(SAN_DIR) -G Ninja -DHDAO_SANITIZE=ON -DCMAKE_BUILD_TYPE=Release \
+	PATH="$(abspath $(BIN)):$$PATH" cmake -S . -B $(SAN_DIR) -G Ninja -DHDAO_SANITIZE=ON -DCMAKE_BUILD_TYPE=Release \
 	  -DPython_EXECUTABLE=$(abspath $(BIN)/python) >/dev/null
-	cmake --build $(SAN_DIR)
+	PATH="$(abspath $(BIN)):$$PATH" cmake --build $(SAN_DIR)
 	LD_PRELOAD="$$(c++ -print-file-name=libasan.so) $$(c++ -print-file-name=libubsan.so)" \
 	  ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
 	  HDAO_NATIVE_LIB="$$(ls $(abspath $(SAN_DIR))/_lib*.so)" HDAO_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) \
