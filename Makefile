@@ -107,7 +107,7 @@ sanitize: setup
 	LD_PRELOAD="$$(c++ -print-file-name=libasan.so) $$(c++ -print-file-name=libubsan.so)" \
 	  ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
 	  HDAO_NATIVE_LIB="$$(ls $(abspath $(SAN_DIR))/_lib*.so)" HDAO_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) \
-	  $(BIN)/python -m pytest -p no:xdist -p no:cacheprovider -q -k "not torch" \
+	  $(BIN)/python -m pytest -p no:xdist -p no:cacheprovider -q -k "not torch and not jax" \
 	  tests/test_native_fuzz.py tests/test_native_reliability.py tests/test_native_identity.py \
 	  tests/test_native_pixels.py
 
