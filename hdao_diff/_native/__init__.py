@@ -9,17 +9,8 @@ library is absent, `available()` is False and `unavailable_reason()` says why.
 
 `load()` returns the ctypes.CDLL with its prototypes set and the two structs attached as
 `lib.hdao_config` and `lib.hdao_strides` (pointer fields take integer addresses), for bindings
-that pass framework tensors' data pointers. `numpy_binding`'s functions take NumPy arrays:
-
-    cfg = config(recipe, h, w, normals=..., mask=..., soft=..., n_threads=0)
-    ao = forward(cfg, z, params, normals=None, mask=None)
-    ao, res = forward(cfg, z, params, ..., residual=True)   # res: for vjp(res=)
-    ao, t_ao = jvp(cfg, z, params, t_z=None, t_normals=None, t_params=None, ...)
-    g_z, g_normals, g_params = vjp(cfg, z, params, g, normals=None, mask=None, res=None, ...)
-
-Arrays are batched: z (B, H, W), normals (B, 3, H, W), mask (B, H, W) bool, params (B, 6) in
-`PARAM_ORDER`; a batch stride of 0 (np.broadcast_to) shares an operand across the batch without
-a copy. Tangents are (B, K, ...) (t_params (B, K, 6)); outputs are dense and fully batched.
+that pass framework tensors' data pointers; `numpy_binding`'s functions take NumPy arrays (its
+docstring lists them).
 """
 
 from __future__ import annotations
