@@ -99,3 +99,13 @@ def test_empty_vmap_batch_gives_an_empty_result(hdj, kernel):
     assert out.shape == (0, H, W) and out.dtype == jnp.float32
     grads = jax.vmap(jax.grad(lambda z: _call(hdj, z, kernel).sum()))(zs)
     assert grads.shape == (0, H, W)
+
+
+@pytest.mark.skipif(not NATIVE, reason="no JAX native kernel in this build")
+def test_image_beyond_the_native_bounds_is_a_shape_error(hdj):
+    from hdao_diff import ShapeError
+    from hdao_diff._native import MAX_SIDE
+
+    z = jnp.ones((1, MAX_SIDE + 1), jnp.float32)
+    with pytest.raises(ShapeError, match="texels per side"):
+        _call(hdj, z, "native")

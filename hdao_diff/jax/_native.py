@@ -36,7 +36,7 @@ from .. import _dispatch, _kernel
 from .._dispatch import KernelUnavailableError
 from .._effects import Effects
 from .._errors import HDAOError, ShapeError
-from .._native import NPARAM
+from .._native import NPARAM, check_image_size
 from .._params import ACCEPT_FLOOR, ANGLE_FLOOR, GATE_CENTRE
 from .._pattern import LANES, NORMAL_PAIRS
 from . import _gathers, _ops
@@ -504,6 +504,8 @@ def hdao_kernel(kernel: str | None, ops, z, rec, reject, accept, intensity, *,
                                          "without its XLA FFI handlers (no jaxlib headers)")
         which = "compiled"
     if which == "native":  # the kernel evaluates the subset only
+        # static sizes: the kernel's bounds as the ShapeError the other entry points raise
+        check_image_size(*z.shape[-2:])
         return hdao(z, rec, reject, accept, intensity, pixels=pixels, **kw)
     if which == "plain":
         # Python floats are weak types: NumPy float64 weights would promote a float32 image's
