@@ -24,8 +24,8 @@ from ._pattern import check_kernel_scale, recipe
 
 @dataclass
 class Prepared:
-    """`hdao_kernel`'s arguments: `args` (z, recipe, reject, accept, intensity) and `kwargs`
-    (normals, normal_scale, accept_angle, mask, temperature, pixels)."""
+    """`_kernel.ao_definition`'s arguments: `args` (z, recipe, reject, accept, intensity) and
+    `kwargs` (normals, normal_scale, accept_angle, mask, temperature, pixels)."""
 
     args: tuple
     kwargs: dict[str, Any]

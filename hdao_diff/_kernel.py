@@ -283,7 +283,7 @@ def finish(ops, occ_sum, fin_c, mask, intensity, k_total):
     return ops.where(keep, ao, 1.0)
 
 
-def hdao_kernel(
+def ao_definition(
     ops,
     z,
     rec: Recipe,

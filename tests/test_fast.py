@@ -1,7 +1,7 @@
 """The fast paths equal the shared kernel under plain autodiff: values, reverse and forward mode.
 
 torch: `hdao_diff.torch.hdao` (the recomputing autograd.Function of `_fused`, eager here and
-compiled in one test) against `_kernel.hdao_kernel` with the plain gather loop and autograd.
+compiled in one test) against `_kernel.ao_definition` with the plain gather loop and autograd.
 JAX: `hdao_diff.jax.hdao` (the scan over gathers with its hand-written custom_jvp, `_gathers`)
 against the same kernel unrolled under plain autodiff.
 float64, small images with sky, every optional input, hard and soft; and one float32 check of

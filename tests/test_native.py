@@ -2,7 +2,7 @@
 
 Forward: equal to the independent NumPy reference (tests/helpers/reference.py) on every case of
 tests/test_exact.py, float64, to its tolerances. Derivatives: JVP and VJP equal plain autodiff
-(torch float64) of the shared kernel `_kernel.hdao_kernel` with its plain gather loop; the JVP
+(torch float64) of the shared kernel `_kernel.ao_definition` with its plain gather loop; the JVP
 and VJP agree with each other (dot-product test). Determinism: bit-identical results at any
 thread count and on every SIMD code path; a batch stride of 0 equals materialised copies.
 float32 close to float64; bad inputs raise typed errors.
@@ -15,10 +15,12 @@ import pytest
 
 try:
     import test_exact as exact
-    from helpers import scenes
+    from helpers.compare import assert_native_close as _close
+    from helpers.plain import PARAMS, grad_scene, plain_hdao
 except ImportError:  # run from the repository root with tests/ not on sys.path
     from tests import test_exact as exact
-    from tests.helpers import scenes
+    from tests.helpers.compare import assert_native_close as _close
+    from tests.helpers.plain import PARAMS, grad_scene, plain_hdao
 
 from hdao_diff import _native as nat
 from hdao_diff._errors import ShapeError
@@ -60,9 +62,6 @@ def test_forward_matches_reference(case):
 # --------------------------------------------------------------------------------------------
 # Derivatives against plain autodiff of the shared kernel (torch, float64)
 
-GRAD_ATOL = GRAD_RTOL = 1e-9
-PARAMS = (0.07, 0.00312, 2.14, 0.3, 0.9)  # reject, accept, intensity, normal_scale, angle
-
 # (name, quality, kernel_scale, normals?, mask?, temperature, parameter overrides)
 GRAD_CASES = [
     ("soft", 2, (1.0, 1.0), False, False, 0.2, {}),
@@ -79,15 +78,9 @@ GRAD_IDS = [c[0] for c in GRAD_CASES]
 K = 3
 
 
-def _grad_scene(h=13, w=17, seed=4):
-    z = scenes.add_sky(scenes.random_field(h, w, seed=seed), "blobs")
-    n = scenes.flat_and_rough_normals(h, w, seed=seed)
-    return z, n, scenes.random_mask(h, w, seed=seed)
-
-
 def _setup(case):
     _, q, ks, normals, mask, t, over = case
-    z, n, m = _grad_scene()
+    z, n, m = grad_scene()
     h, w = z.shape
     rec = recipe(q, ks)
     vals = list(PARAMS)
@@ -105,18 +98,11 @@ def torch():
 
 def _plain(torch, rec, normals_on, mask, t):
     """The shared kernel's plain loop under torch autodiff, as a function of (z, n, params)."""
-    from hdao_diff import _kernel
     from hdao_diff.torch import _ops
 
     mt = None if mask is None else torch.tensor(mask)
-
-    def f(z, n, p):
-        return _kernel.hdao_kernel(
-            _ops, z, rec, p[0], p[1], p[2], normals=n if normals_on else None,
-            normal_scale=p[3] if normals_on else None, accept_angle=p[4] if normals_on else None,
-            mask=mt, temperature=t, gather_loop=_kernel.plain_gather_loop)
-
-    return f
+    return lambda z, n, p: plain_hdao(_ops, z, rec, p, normals=n if normals_on else None,
+                                      mask=mt, temperature=t)
 
 
 def _tangents(z, n, seed=0):
@@ -129,10 +115,6 @@ def _tangents(z, n, seed=0):
     if n is None:
         tp[:, 3:5] = 0.0
     return tz, tn, tp
-
-
-def _close(a, b, what):
-    np.testing.assert_allclose(a, b, rtol=GRAD_RTOL, atol=GRAD_ATOL, err_msg=what)
 
 
 @pytest.mark.parametrize("case", GRAD_CASES, ids=GRAD_IDS)
@@ -212,9 +194,8 @@ def test_jvp_vjp_dot_product(case):
 
 
 def _big_inputs(h=80, w=53, seed=9, dtype=np.float64):
-    z = scenes.add_sky(scenes.random_field(h, w, seed=seed), "blobs").astype(dtype)
-    n = scenes.flat_and_rough_normals(h, w, seed=seed).astype(dtype)
-    return z, n, scenes.random_mask(h, w, seed=seed)
+    z, n, m = grad_scene(h, w, seed)
+    return z.astype(dtype), n.astype(dtype), m
 
 
 def _all_outputs(n_threads: int, dtype=np.float64, soft=True):
@@ -360,7 +341,7 @@ def test_kernel_constants_match_the_definition(dtype):
 def test_bad_inputs():
     from hdao_diff._errors import DTypeError, ParameterError
 
-    z, n, m = _grad_scene()
+    z, n, m = grad_scene()
     h, w = z.shape
     cfg = nat.config(recipe(2, (1.0, 1.0)), h, w, normals=True, soft=True)
     p = nat.params_vector(*PARAMS, 0.2)

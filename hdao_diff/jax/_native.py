@@ -21,7 +21,6 @@ clear error asks for kernel='compiled').
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -33,10 +32,9 @@ from jax.extend.core import Primitive
 from jax.interpreters import ad, batching, mlir
 
 from .. import _dispatch, _kernel
-from .._dispatch import KernelUnavailableError
 from .._effects import Effects
 from .._errors import HDAOError, ShapeError
-from .._native import NPARAM, check_image_size
+from .._native import NPARAM
 from .._params import ACCEPT_FLOOR, ANGLE_FLOOR, GATE_CENTRE
 from .._pattern import LANES, NORMAL_PAIRS
 from . import _gathers, _ops
@@ -375,7 +373,7 @@ class _Recipe(NamedTuple):
 def _compiled(cfg: Config, z, n, m, p, off, w, px):
     """One unbatched item through the compiled path (`_gathers`): the primitives' meaning."""
     rec = _Recipe(gathers=off, weights=w, total=cfg.total, pad=cfg.pad)
-    ao = _kernel.hdao_kernel(
+    ao = _kernel.ao_definition(
         _ops, z, rec, p[0], p[1], p[2],
         normals=n if cfg.normals else None,
         normal_scale=p[3] if cfg.normals else None,
@@ -466,7 +464,7 @@ def _constant_jvp(primals, tangents):
 
 def hdao(z, rec, reject, accept, intensity, *, normals=None, normal_scale=None,
          accept_angle=None, mask=None, temperature=None, pixels=None):
-    """`_kernel.hdao_kernel`'s arguments (after the front-end's checks), on the native kernel:
+    """`_kernel.ao_definition`'s arguments (after the front-end's checks), on the native kernel:
     the AO (H, W), or (N,) evaluated at the flat indices `pixels` (N,) only."""
     _register()
     if pixels is not None and z.shape[-2] * z.shape[-1] > np.iinfo(np.int32).max:
@@ -490,28 +488,3 @@ def hdao(z, rec, reject, accept, intensity, *, normals=None, normal_scale=None,
         jnp.zeros((0,), jnp.int32) if pixels is None else jnp.asarray(pixels, jnp.int32),
         cfg=cfg,
     )
-
-
-def hdao_kernel(kernel: str | None, ops, z, rec, reject, accept, intensity, *,
-                gather_loop=None, pixels=None, **kw):
-    """`_kernel.hdao_kernel` on the kernel `_dispatch.choose` picks for JAX's default backend:
-    native, or the shared kernel with the scan `gather_loop` (compiled) or its plain loop.
-    `pixels`: checked flat indices (N,); the AO (N,) at them only."""
-    which = _dispatch.choose(kernel, "cpu" if jax.default_backend() == "cpu" else "gpu")
-    if which == "native" and not _dispatch.native_status().get("xla_ffi"):
-        if _dispatch.requested(kernel)[0] == "native":
-            raise KernelUnavailableError("kernel 'native' under JAX: the library was built "
-                                         "without its XLA FFI handlers (no jaxlib headers)")
-        which = "compiled"
-    if which == "native":  # the kernel evaluates the subset only
-        # static sizes: the kernel's bounds as the ShapeError the other entry points raise
-        check_image_size(*z.shape[-2:])
-        return hdao(z, rec, reject, accept, intensity, pixels=pixels, **kw)
-    if which == "plain":
-        # Python floats are weak types: NumPy float64 weights would promote a float32 image's
-        # result to float64 when x64 is on
-        rec = dataclasses.replace(rec, weights=rec.weights.tolist())
-    ao = _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
-                             gather_loop=gather_loop if which == "compiled" else None, **kw)
-    # the other kernels' pixel subset: the whole image, then the selection
-    return ao if pixels is None else ops.at_pixels(ao, pixels)

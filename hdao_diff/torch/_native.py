@@ -26,7 +26,6 @@ import ctypes
 from dataclasses import dataclass
 
 import torch
-from torch._C import _functorch
 
 from .. import _dispatch, _kernel
 from .._errors import ShapeError
@@ -485,7 +484,7 @@ def _plain(rec, temperature, z, normals, mask, params, pixels=None):
     p = params.unbind(-1)
     if params.dim() == 2:  # per-item parameters broadcast over (H, W)
         p = [x[:, None, None] for x in p]
-    ao = _kernel.hdao_kernel(
+    ao = _kernel.ao_definition(
         _ops, z, rec, p[0], p[1], p[2], normals=normals,
         normal_scale=None if normals is None else p[3],
         accept_angle=None if normals is None else p[4],
@@ -495,7 +494,7 @@ def _plain(rec, temperature, z, normals, mask, params, pixels=None):
 
 def hdao(z, rec: Recipe, reject, accept, intensity, *, normals=None, normal_scale=None,
          accept_angle=None, mask=None, temperature=None, pixels=None):
-    """`_kernel.hdao_kernel`'s arguments (after the front-end's checks), on the native kernel:
+    """`_kernel.ao_definition`'s arguments (after the front-end's checks), on the native kernel:
     AO (B, H, W), or (B, N) evaluated at `pixels` (N,) only."""
     zero = torch.zeros((), dtype=z.dtype)
     extra = (normal_scale, accept_angle) if normals is not None else (zero, zero)
@@ -505,24 +504,3 @@ def hdao(z, rec: Recipe, reject, accept, intensity, *, normals=None, normal_scal
         return hdao_op(z, normals, mask, params, *_recipe(rec), temperature is not None,
                        pixels)[0]
     return _Native.apply(z, normals, mask, params, rec, temperature, pixels)[0]
-
-
-def hdao_kernel(kernel: str | None, ops, z, rec: Recipe, reject, accept, intensity, *,
-                gather_loop=None, pixels=None, **kw):
-    """`_kernel.hdao_kernel` on the kernel `_dispatch.choose` picks for z's device: native, or
-    the shared kernel with the fast `gather_loop` (compiled) or its plain loop (plain).
-    `pixels`: checked flat indices (N,); the AO (B, N) at them only."""
-    which = _dispatch.choose(kernel, z.device.type)
-    # the native kernel evaluates the subset only; indices batched by vmap (a subset per item)
-    # take the selection below
-    per_item = (pixels is not None and not torch.compiler.is_compiling()
-                and _functorch.is_functorch_wrapped_tensor(pixels))
-    if which == "native" and not per_item:
-        return hdao(z, rec, reject, accept, intensity, pixels=pixels, **kw)
-    if which == "native":
-        ao = hdao(z, rec, reject, accept, intensity, **kw)
-    else:
-        ao = _kernel.hdao_kernel(ops, z, rec, reject, accept, intensity,
-                                 gather_loop=gather_loop if which == "compiled" else None, **kw)
-    # every kernel's one pixel subset (the native kernel's own above)
-    return ao if pixels is None else ops.at_pixels(ao, pixels)

@@ -1,7 +1,7 @@
 """The derivative comparisons' common ground: parameter values, a small scene with every
 optional input, and the shared kernel under the framework's plain autodiff.
 
-`plain_hdao` is `hdao_diff._kernel.hdao_kernel` with its plain gather loop: a Python loop over
+`plain_hdao` is `hdao_diff._kernel.ao_definition` with its plain gather loop: a Python loop over
 the gathers that keeps every intermediate, so torch's or JAX's own autodiff differentiates it.
 The fast (compiled) and native paths must give its values and derivatives.
 """
@@ -32,7 +32,7 @@ def plain_hdao(ops, z, rec, params, *, normals=None, mask=None, temperature=None
     from hdao_diff import _kernel
 
     with_n = normals is not None
-    return _kernel.hdao_kernel(
+    return _kernel.ao_definition(
         ops, z, rec, params[0], params[1], params[2], normals=normals,
         normal_scale=params[3] if with_n else None, accept_angle=params[4] if with_n else None,
         mask=mask, temperature=temperature, gather_loop=_kernel.plain_gather_loop)
