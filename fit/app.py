@@ -438,14 +438,24 @@ def _pixel_record(p: Problem, budget: int | None, seed: int) -> dict[str, Any]:
                        else "sample estimate")}
 
 
-def _report(p: Problem, r: FitResult, views: Sequence[Target], *, grid, out, progress,
-            candidates, t_start, budget: int | None = None, pixel_seed: int = 0) -> _Report:
-    from hdao_diff import save_params
-    from hdao_diff.shaders import shader_texts
+@dataclass
+class _Scores:
+    """One problem's evaluation: the default, fitted and (with the grid) grid sets' metrics,
+    their sample estimates (None: the fit ran on whole views), the hard AO images of the first
+    two and the table rows."""
 
-    from .exr import write_json, write_text
-    from .hlsl import hlsl_constants
+    img_d: Any
+    img_f: Any
+    m_d: dict[str, float]
+    m_f: dict[str, float]
+    m_g: dict[str, float] | None
+    grid: Any
+    estimates: dict[str, Any]
+    rows: list[dict[str, Any]]
 
+
+def _score(p: Problem, r: FitResult, views: Sequence[Target], *, grid, progress) -> _Scores:
+    """Evaluate the defaults and the fit, and run and evaluate the grid search (`grid`)."""
     names = param_names(p.targets)
     default = {n: DEFAULTS[n] for n in names}
     ks, q = r.kernel_scale, r.quality
@@ -457,24 +467,29 @@ def _report(p: Problem, r: FitResult, views: Sequence[Target], *, grid, out, pro
         {"method": f"fitted ({r.solver})", "params": r.params, **m_f, "steps": r.steps,
          "evaluations": r.evaluations, "seconds": r.seconds},
     ]
-    g = None
+    g = m_g = None
     if grid:
         g = grid_search(views, ks, quality=q, loss=r.loss, progress=progress)
         _, m_g, estimates["grid"] = _evaluate(p, views, g.params, ks, q)
         rows.append({"method": "grid", "params": g.params, **m_g,
                      "evaluations": g.evaluations, "seconds": g.seconds})
     rows.insert(2, stderr_row(r.params, r.stderr, r.undetermined))
+    return _Scores(img_d, img_f, m_d, m_f, m_g, g, estimates, rows)
+
+
+def _params_json(p: Problem, r: FitResult, s: _Scores, pixels: dict[str, Any]) -> dict[str, Any]:
+    """params.json's contents: the fitted set, its record and the report's errors."""
     w, h = p.targets[0].shape[::-1]
     params: dict[str, Any] = {
         **r.params,
-        "quality": q,
-        "kernel_scale": list(ks),
+        "quality": r.quality,
+        "kernel_scale": list(r.kernel_scale),
         "resolution": [int(w), int(h)],
         "loss": r.loss,
-        "mse_default": m_d["mse"],
-        "mse_fitted": m_f["mse"],
-        "mse_srgb_default": m_d["mse_srgb"],
-        "mse_srgb_fitted": m_f["mse_srgb"],
+        "mse_default": s.m_d["mse"],
+        "mse_fitted": s.m_f["mse"],
+        "mse_srgb_default": s.m_d["mse_srgb"],
+        "mse_srgb_fitted": s.m_f["mse_srgb"],
         "stderr": dict(r.stderr),
         "undetermined": {n: vars(u) for n, u in r.undetermined.items()},
         "evaluations": r.evaluations,
@@ -483,40 +498,59 @@ def _report(p: Problem, r: FitResult, views: Sequence[Target], *, grid, out, pro
         "scenes": list(p.scenes),
         "groundtruth": list(p.sidecars),
     }
-    if g is not None:
-        params.update(mse_grid=m_g["mse"], mse_srgb_grid=m_g["mse_srgb"],
-                      evaluations_grid=g.evaluations,
-                      seconds_grid=g.seconds)
-    pixels = _pixel_record(p, budget, pixel_seed)
+    if s.grid is not None:
+        params.update(mse_grid=s.m_g["mse"], mse_srgb_grid=s.m_g["mse_srgb"],
+                      evaluations_grid=s.grid.evaluations,
+                      seconds_grid=s.grid.seconds)
     # mse_sample_fitted, mse_sample_fitted_se, mse_srgb_sample_fitted, ...
     params["report"] = {**pixels, **{
         f"{k.removesuffix('_se')}_sample_{method}{'_se' if k.endswith('_se') else ''}": v
-        for method, e in estimates.items() if e is not None for k, v in e.items()}}
-    hlsl = hlsl_constants(params, p.scenes)
+        for method, e in s.estimates.items() if e is not None for k, v in e.items()}}
+    return params
+
+
+def _outputs(p: Problem, r: FitResult, s: _Scores, params, hlsl, pixels, *, out, candidates,
+             t_start) -> list[Any]:
+    """The files of one problem as (path, writer): params.json, the completion marker, last."""
+    from hdao_diff import save_params
+    from hdao_diff.shaders import shader_texts
+
+    from .exr import write_json, write_text
+
     run = {
-        "scenes": list(p.scenes), "views": p.view_names, "quality": q, "solver": r.solver,
+        "scenes": list(p.scenes), "views": p.view_names, "quality": r.quality,
+        "solver": r.solver,
         "kernel_scale_candidates": [list(c) for c in candidates], "searched": r.searched,
-        "stages": [vars(s) for s in r.stages], "mse_views_fitted": r.mse_views,
+        "stages": [vars(st) for st in r.stages], "mse_views_fitted": r.mse_views,
         "renders": list(p.renders),
-        "pixels": {**pixels, "views": [s.record() for s in p.samples]},
+        "pixels": {**pixels, "views": [sm.record() for sm in p.samples]},
         "seconds_total": time.perf_counter() - t_start,
     }
-    title = f"HDAO fit: {', '.join(p.scenes)}  quality {q}  kernel scale {ks[0]:g}"
-    outputs = [
+    title = (f"HDAO fit: {', '.join(p.scenes)}  quality {r.quality}  "
+             f"kernel scale {r.kernel_scale[0]:g}")
+    return [
         (os.path.join(out, "report.png"),
-         lambda path: save_report_png(path, p.targets, img_d, img_f, p.view_names, title=title)),
+         lambda path: save_report_png(path, p.targets, s.img_d, s.img_f, p.view_names,
+                                      title=title)),
         (os.path.join(out, "hdao_constants.hlsl"), lambda path: write_text(path, hlsl)),
         *((os.path.join(out, name), lambda path, text=text: write_text(path, text)) for name, text
           in shader_texts(params, mask=any(t.effects.mask for t in p.targets)).items()),
         (os.path.join(out, "run.json"), lambda path: write_json(path, run)),
         (os.path.join(out, "params.json"), lambda path: save_params(path, params)),  # last
     ]
+
+
+def _lines(p: Problem, r: FitResult, s: _Scores, hlsl, pixels, *, out, candidates,
+           pixel_seed) -> list[str]:
+    """What is printed for one problem once its files are written."""
+    w, h = p.targets[0].shape[::-1]
+    ks, m_d, m_f = r.kernel_scale, s.m_d, s.m_f
     key = "mse_srgb" if r.loss == "srgb" else "mse"  # the grid against the fit in its loss
-    vs_grid = (f", {_ratio(m_f[key], m_g[key]):.4f}x the grid's {r.loss} error"
-               if g is not None else "")
+    vs_grid = (f", {_ratio(m_f[key], s.m_g[key]):.4f}x the grid's {r.loss} error"
+               if s.grid is not None else "")
     lines = [
         f"== {', '.join(p.scenes)} ({len(p.targets)} view(s), {w}x{h})",
-        table(rows),
+        table(s.rows),
         f"kernel scale {ks[0]:g} x {ks[1]:g} at {w}x{h} (searched "
         f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {r.solver_result}",
         f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
@@ -524,14 +558,30 @@ def _report(p: Problem, r: FitResult, views: Sequence[Target], *, grid, out, pro
         f"{out}/params.json, hdao_constants.hlsl, report.png",
         hlsl,
     ]
-    if e_f is not None:
+    if s.estimates["fitted"] is not None:
         on = ", ".join(f"{e['mse']:.6f} +- {e['mse_se']:.2g} ({m})"
-                       for m, e in estimates.items() if e is not None)
+                       for m, e in s.estimates.items() if e is not None)
         lines.insert(4, f"pixel budget {pixels['pixel_budget']} a view: fitted on "
                      f"{pixels['pixels_fitted']} of {pixels['pixels_total']} pixels (seed "
                      f"{pixel_seed}); hard MSE on the sample {on}; the MSE above is the "
                      f"{'full image' if pixels['mse_of'] == 'image' else 'sample estimate'}")
-    return _Report(params, rows, outputs, lines)
+    return lines
+
+
+def _report(p: Problem, r: FitResult, views: Sequence[Target], *, grid, out, progress,
+            candidates, t_start, budget: int | None = None, pixel_seed: int = 0) -> _Report:
+    """Score one problem, then the files to write and the lines to print (nothing written)."""
+    from .hlsl import hlsl_constants
+
+    s = _score(p, r, views, grid=grid, progress=progress)
+    pixels = _pixel_record(p, budget, pixel_seed)
+    params = _params_json(p, r, s, pixels)
+    hlsl = hlsl_constants(params, p.scenes)
+    outputs = _outputs(p, r, s, params, hlsl, pixels, out=out, candidates=candidates,
+                       t_start=t_start)
+    lines = _lines(p, r, s, hlsl, pixels, out=out, candidates=candidates,
+                   pixel_seed=pixel_seed)
+    return _Report(params, s.rows, outputs, lines)
 
 
 def _summary(summary) -> str:
