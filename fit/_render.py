@@ -61,7 +61,7 @@ def _progress(total: int, enabled: bool | None, desc: str) -> Iterator[Callable[
 
 
 @dataclass
-class _Frame:
+class _PixelBuffers:
     """Per-slot buffers of one render, flat (N,) or (k, N); filled by the two passes. Slot ``i``
     is film pixel ``pixel[i]`` (every pixel, in order, for a whole G-buffer)."""
 
@@ -78,7 +78,7 @@ class _Frame:
     shade_n: np.ndarray
 
     @classmethod
-    def empty(cls, scene: Scene, pixel: np.ndarray, n_msaa: int) -> _Frame:
+    def empty(cls, scene: Scene, pixel: np.ndarray, n_msaa: int) -> _PixelBuffers:
         n_pix = len(pixel)
         zeros3 = lambda: np.zeros((3, n_pix), np.float32)
         return cls(
@@ -283,7 +283,7 @@ def render(
     width, height = su.size
     n_pix = width * height
     want = None if pixels is None else check_pixels(pixels, su.size)
-    f = _Frame.empty(scene, np.arange(n_pix), len(su.msaa_pos))
+    f = _PixelBuffers.empty(scene, np.arange(n_pix), len(su.msaa_pos))
     n_prim = math.ceil(n_pix / _primary_chunk(su.split))
     spp_pixels = max(1, RAY_CHUNK // su.spp)
     n_ao = math.ceil((n_pix if want is None else len(want)) / spp_pixels)
@@ -335,7 +335,7 @@ def trace_ao(
     """
     su = _setup(scene, view, resolution, spp, radius, seed)
     want = check_pixels(pixels, su.size)
-    f = _Frame.empty(scene, want, 0)
+    f = _PixelBuffers.empty(scene, want, 0)
     spp_pixels = max(1, RAY_CHUNK // su.spp)
     n_ao = math.ceil(len(want) / spp_pixels)
     with _progress(math.ceil(len(want) / _primary_chunk(su.split)) + n_ao, progress,

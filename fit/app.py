@@ -34,7 +34,7 @@ from .solve import FitResult, fit_many, kernel_scale_candidates, peak_bytes
 
 
 @dataclass
-class Problem:
+class ViewGroup:
     """Views that share one parameter set: a scene's views, or several scenes' (shared fit)."""
 
     label: str
@@ -74,7 +74,7 @@ def scene_problem(
     engine: Any = None,
     pixels: int | None = None,
     pixel_seed: int = 0,
-) -> Problem:
+) -> ViewGroup:
     """Render (or reuse from cache) the views of one scene: here, or on Ray with an `engine`
     (`fit.cluster.connect`); see `scene_problems` for `pixels`."""
     return scene_problems([name], resolution=resolution, spp=spp, radius=radius, seed=seed,
@@ -87,7 +87,7 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
                    views: int | None = None, cache: str = "out/cache",
                    weighting: str = "uniform", progress: bool | None = None,
                    engine: Any = None, pixels: int | None = None,
-                   pixel_seed: int = 0) -> list[Problem]:
+                   pixel_seed: int = 0) -> list[ViewGroup]:
     """One problem per scene; every (scene, view) render is one task under Ray. With a pixel
     budget `pixels` (and no `engine`), each view's G-buffer is rendered whole and its AO traced
     only at the sample the fit will use (`sample_pixels` of its counted pixels, `pixel_seed`),
@@ -104,7 +104,7 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
     problems = []
     for scene in scenes:
         effects = scene_effects(scene)
-        p = Problem(scene.name, [scene.name], [], [])
+        p = ViewGroup(scene.name, [scene.name], [], [])
         for v in range(len(scene.views)):
             if sampled:
                 gb, sample = _render_sampled(scene, v, resolution, spp, radius, seed, cache,
@@ -143,9 +143,9 @@ def _render_sampled(scene, view, resolution, spp, radius, seed, cache, effects, 
     return gb, sample
 
 
-def merge(problems: Sequence[Problem]) -> Problem:
+def merge(problems: Sequence[ViewGroup]) -> ViewGroup:
     """One shared set over several scenes (their mean error)."""
-    out = Problem("+".join(p.label for p in problems), [], [], [])
+    out = ViewGroup("+".join(p.label for p in problems), [], [], [])
     for p in problems:
         out.scenes += p.scenes
         out.targets += p.targets
@@ -226,12 +226,12 @@ def run_fit_buffers(
     radii = [projected_radius_px(fov, t, radius) if radius else None for t in targets]
     sidecars = [{"depth": d, "reference": r, "depth_kind": depth_kind, "near": near, "far": far}
                 for d, r in zip(depth, reference, strict=True)]
-    p = Problem("buffers", ["buffers"], targets, names, radii, sidecars)
+    p = ViewGroup("buffers", ["buffers"], targets, names, radii, sidecars)
     return fit_problems([p], **kwargs)
 
 
 def fit_problems(
-    problems: Sequence[Problem],
+    problems: Sequence[ViewGroup],
     *,
     quality: int = 4,
     kernel_scale: tuple[float, float] | None = None,
@@ -312,7 +312,7 @@ def fit_problems(
     return written
 
 
-def fit_views(p: Problem, budget: int | None, seed: int = 0) -> list[Target]:
+def fit_views(p: ViewGroup, budget: int | None, seed: int = 0) -> list[Target]:
     """The targets the fit runs on: each view on its pixel sample (drawn here, from its
     counted pixels, where the problem has none yet), or the whole view where the sample is
     every counted pixel (so an all-pixels fit stays what it was). Fills `p.samples`."""
@@ -343,7 +343,7 @@ def sample_mse(targets: Sequence[Target], samples: Sequence[Any], params, kernel
     return out
 
 
-def check_fittable(p: Problem) -> None:
+def check_fittable(p: ViewGroup) -> None:
     """A view whose depth is one value over its counted pixels: HDAO occludes nothing there at
     any parameters, so nothing could be fitted (and every error ratio would be 0 / 0)."""
     for name, t in zip(p.view_names, p.targets, strict=True):
@@ -414,7 +414,7 @@ class _Report:
     lines: list[str]
 
 
-def _evaluate(p: Problem, views: Sequence[Target], params, ks, q):
+def _evaluate(p: ViewGroup, views: Sequence[Target], params, ks, q):
     """(hard AO images, metrics, sample estimates or None) of one parameter set: the metrics
     over every counted pixel where the reference covers them all, else the mse keys are the
     sample's estimates (and there is no SSIM); the estimates whenever the fit ran on samples."""
@@ -428,7 +428,7 @@ def _evaluate(p: Problem, views: Sequence[Target], params, ks, q):
     return images, m, est
 
 
-def _pixel_record(p: Problem, budget: int | None, seed: int) -> dict[str, Any]:
+def _pixel_record(p: ViewGroup, budget: int | None, seed: int) -> dict[str, Any]:
     """The pixel budget's record (run.json, params.json's report): totals over views."""
     return {"pixel_budget": "all" if budget is None else int(budget),
             "pixels_fitted": int(sum(len(s) for s in p.samples)),
@@ -454,7 +454,7 @@ class _Scores:
     rows: list[dict[str, Any]]
 
 
-def _score(p: Problem, r: FitResult, views: Sequence[Target], *, grid, progress) -> _Scores:
+def _score(p: ViewGroup, r: FitResult, views: Sequence[Target], *, grid, progress) -> _Scores:
     """Evaluate the defaults and the fit, and run and evaluate the grid search (`grid`)."""
     names = param_names(p.targets)
     default = {n: DEFAULTS[n] for n in names}
@@ -477,7 +477,7 @@ def _score(p: Problem, r: FitResult, views: Sequence[Target], *, grid, progress)
     return _Scores(img_d, img_f, m_d, m_f, m_g, g, estimates, rows)
 
 
-def _params_json(p: Problem, r: FitResult, s: _Scores, pixels: dict[str, Any]) -> dict[str, Any]:
+def _params_json(p: ViewGroup, r: FitResult, s: _Scores, pixels: dict[str, Any]) -> dict[str, Any]:
     """params.json's contents: the fitted set, its record and the report's errors."""
     w, h = p.targets[0].shape[::-1]
     params: dict[str, Any] = {
@@ -509,7 +509,7 @@ def _params_json(p: Problem, r: FitResult, s: _Scores, pixels: dict[str, Any]) -
     return params
 
 
-def _outputs(p: Problem, r: FitResult, s: _Scores, params, hlsl, pixels, *, out, candidates,
+def _outputs(p: ViewGroup, r: FitResult, s: _Scores, params, hlsl, pixels, *, out, candidates,
              t_start) -> list[Any]:
     """The files of one problem as (path, writer): params.json, the completion marker, last."""
     from hdao_diff import save_params
@@ -540,7 +540,7 @@ def _outputs(p: Problem, r: FitResult, s: _Scores, params, hlsl, pixels, *, out,
     ]
 
 
-def _lines(p: Problem, r: FitResult, s: _Scores, hlsl, pixels, *, out, candidates,
+def _lines(p: ViewGroup, r: FitResult, s: _Scores, hlsl, pixels, *, out, candidates,
            pixel_seed) -> list[str]:
     """What is printed for one problem once its files are written."""
     w, h = p.targets[0].shape[::-1]
@@ -568,7 +568,7 @@ def _lines(p: Problem, r: FitResult, s: _Scores, hlsl, pixels, *, out, candidate
     return lines
 
 
-def _report(p: Problem, r: FitResult, views: Sequence[Target], *, grid, out, progress,
+def _report(p: ViewGroup, r: FitResult, views: Sequence[Target], *, grid, out, progress,
             candidates, t_start, budget: int | None = None, pixel_seed: int = 0) -> _Report:
     """Score one problem, then the files to write and the lines to print (nothing written)."""
     from .hlsl import hlsl_constants
@@ -603,6 +603,6 @@ def _summary(summary) -> str:
 def fit_targets(targets, radii, sidecars, *, scenes, view_names=None, **kwargs):
     """One shared set over prepared targets (tests, notebooks); see `fit_problems`."""
     names = list(view_names or [f"view{i}" for i in range(len(targets))])
-    p = Problem("+".join(scenes), list(scenes), list(targets), names, list(radii),
+    p = ViewGroup("+".join(scenes), list(scenes), list(targets), names, list(radii),
                 list(sidecars))
     return fit_problems([p], **kwargs)[0]

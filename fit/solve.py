@@ -145,7 +145,7 @@ class _Start:
 
 
 @dataclass
-class _Problem:
+class _SolveState:
     """One problem's state: its scan per kernel scale, chosen scale, starts and counts."""
 
     targets: list[Target]
@@ -230,7 +230,7 @@ def _params_of(y: np.ndarray, names) -> dict[str, float]:
     return {n: float(v) for n, v in unpack(jnp.asarray(y), names).items()}
 
 
-def _continue(group: list[_Problem], sv: _Solve, names, temperatures, quality, loss, progress):
+def _continue(group: list[_SolveState], sv: _Solve, names, temperatures, quality, loss, progress):
     """Every stage on every start of every problem in `group` at once."""
     data = stack_targets([p.targets for p in group])
     noise = jnp.asarray([p.noise for p in group], jnp.float32)
@@ -315,7 +315,7 @@ def fit_many(
     names = list(param_names(problems[0]))
     base = start_params(names, start)
     t0 = time.perf_counter()
-    state = [_Problem(p, depth_noise(p)) for p in problems]
+    state = [_SolveState(p, depth_noise(p)) for p in problems]
     scales = [tuple(float(v) for v in ks) for ks in kernel_scales]
     base_row = np.asarray([[base[n] for n in names]], np.float64)
     for st in state:
@@ -350,7 +350,7 @@ def fit_many(
     return results
 
 
-def _finish(st: _Problem, names, ks, quality, solver, loss, last_temp, polish) -> FitResult:
+def _finish(st: _SolveState, names, ks, quality, solver, loss, last_temp, polish) -> FitResult:
     """Best hard-mode point, polish, undetermined sides, standard errors, the record. Hard
     errors are taken at each point's best intensity (the profiled score), so the winner's
     intensity is the one that scored."""
