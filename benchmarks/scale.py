@@ -33,7 +33,8 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SCENE = "crevices"
+# built-in scenes hold 3 views each: a row of more views takes them scene after scene
+SCENES = ("crevices", "terrain", "detail")
 # (name, width, height, views); the budget runs every row, the all-pixels run up to FULL_MAX
 ROWS = [("256x144", 256, 144, 1), ("960x540", 960, 540, 1), ("1080p", 1920, 1080, 1),
         ("4K", 3840, 2160, 1), ("1080p-x8", 1920, 1080, 8)]
@@ -65,29 +66,47 @@ def _read(path: str) -> dict:
         return json.load(f)
 
 
+def _split(views: int) -> list[tuple[str, int]]:
+    """(scene, view count) pairs making up ``views`` views."""
+    out = []
+    for name in SCENES:
+        if views <= 0:
+            break
+        out.append((name, min(views, 3)))
+        views -= 3
+    if views > 0:
+        raise ValueError(f"at most {3 * len(SCENES)} views")
+    return out
+
+
+def _renders(out: str, w: int, h: int, views: int, extra: list[str]) -> float:
+    """`hdao-render` of ``views`` views into ``out/<scene>``; the seconds its run.json gives."""
+    seconds = 0.0
+    for name, n in _split(views):
+        d = os.path.join(out, name)
+        _child(RENDER, ["--scene", name, "--views", str(n), "--resolution", f"{w}x{h}",
+                        "--out", d, "--no-progress", *extra])
+        seconds += float(_read(os.path.join(d, "run.json"))["seconds_total"])
+    return seconds
+
+
 def _buffers(work: str, w: int, h: int, views: int, spp: int) -> list[str]:
     """The engine buffers of a size: one whole render per view, reused across rows."""
     from fit.groundtruth import cache_paths
     from fit.scenes import get_scene
 
     out = os.path.join(work, f"buffers-{w}x{h}-{views}")
-    scene = get_scene(SCENE, views=views)
-    paths = [cache_paths(scene, v, out)[0] for v in range(views)]
+    paths = [cache_paths(get_scene(name, views=n), v, os.path.join(out, name))[0]
+             for name, n in _split(views) for v in range(n)]
     if not all(os.path.exists(p) for p in paths):
-        _child(RENDER, ["--scene", SCENE, "--views", str(views), "--resolution", f"{w}x{h}",
-                        "--spp", str(spp), "--out", out, "--no-progress"])
+        _renders(out, w, h, views, ["--spp", str(spp)])
     return paths
 
 
 def _groundtruth(work: str, tag: str, w: int, h: int, views: int, pixels: str) -> float:
     """Seconds of the ground-truth renders at the default spp (render time, all views)."""
-    out = os.path.join(work, f"gt-{tag}")
-    argv = ["--scene", SCENE, "--views", str(views), "--resolution", f"{w}x{h}", "--out", out,
-            "--no-progress", "--force"]
-    if pixels != "all":
-        argv += ["--pixels", pixels]
-    _child(RENDER, argv)
-    return float(_read(os.path.join(out, "run.json"))["seconds_total"])
+    extra = ["--force"] + (["--pixels", pixels] if pixels != "all" else [])
+    return _renders(os.path.join(work, f"gt-{tag}"), w, h, views, extra)
 
 
 def _fit(work: str, tag: str, exrs: list[str], pixels: str) -> dict:
@@ -148,8 +167,10 @@ def table(results: list[dict], missing: list[str], args) -> str:
     lines = [
         "# Scale: one view to 4K and 8 views at 1080p, with and without the pixel budget",
         "",
-        f"Written by `python -m benchmarks.scale` (budget `--pixels {args.pixels}`, scene "
-        f"`{SCENE}`, the fit at its defaults: quality 4, LM, grid baseline). Engine buffers: "
+        f"Written by `python -m benchmarks.scale` (budget `--pixels {args.pixels}`, scenes "
+        f"{', '.join(SCENES)}: their views in turn, crevices' first; the fit at its defaults: "
+        "quality 4, LM, grid baseline, with the first view's field of view and AO radius). "
+        "Engine buffers: "
         f"`hdao-render` of the scene's views, whole, at {args.buffer_spp} spp, passed to "
         "`hdao-fit` with `--depth` / `--reference` (the same EXR: its `Z` and `AO`). Ground "
         "truth: `hdao-render` at the default spp, at the sample only with the budget (whole "
