@@ -1,8 +1,8 @@
 """The fast paths equal the shared kernel under plain autodiff: values, reverse and forward mode.
 
-torch: `hdao_diff.torch.hdao` (the recomputing autograd.Function of `_fused`, eager here and
+torch: `hdao_diff.torch.hdao` (the recomputing autograd.Function of `_compiled`, eager here and
 compiled in one test) against `_kernel.ao_definition` with the plain gather loop and autograd.
-JAX: `hdao_diff.jax.hdao` (the scan over gathers with its hand-written custom_jvp, `_gathers`)
+JAX: `hdao_diff.jax.hdao` (the scan over gathers with its hand-written custom_jvp, `_compiled`)
 against the same kernel unrolled under plain autodiff.
 float64, small images with sky, every optional input, hard and soft; and one float32 check of
 the torch closed form against float32 sigmoids.
@@ -175,11 +175,11 @@ def test_torch_float32_closed_form_is_as_accurate_as_sigmoids(torch, monkeypatch
 @pytest.mark.slow  # inductor compiles the per-gather functions
 def test_torch_compiled_path_matches(torch, monkeypatch):
     """The torch.compile'd per-gather functions give the eager functions' values and grads."""
-    from hdao_diff.torch import _fused
+    from hdao_diff.torch import _compiled
 
     results = []
-    for min_pixels in (0, _fused.COMPILE_MIN_PIXELS):  # compiled at every size, then eager
-        monkeypatch.setattr(_fused, "COMPILE_MIN_PIXELS", min_pixels)
+    for min_pixels in (0, _compiled.COMPILE_MIN_PIXELS):  # compiled at every size, then eager
+        monkeypatch.setattr(_compiled, "COMPILE_MIN_PIXELS", min_pixels)
         zt, nt, mt, ps = _torch_inputs(torch, True, False)
         for x in (zt, nt, *ps):
             x.requires_grad_(True)
@@ -187,7 +187,7 @@ def test_torch_compiled_path_matches(torch, monkeypatch):
         grads = torch.autograd.grad(ao.sum(), [zt, nt, *ps])
         results.append((ao.detach(), grads))
         if min_pixels == 0:
-            assert not _fused._compiled.get("broken"), _fused._compiled.get("broken")
+            assert not _compiled._compiled_fns.get("broken"), _compiled._compiled_fns.get("broken")
     (a1, g1), (a0, g0) = results
     _close(a1, a0, "compiled values")
     for i, (x, y) in enumerate(zip(g1, g0, strict=True)):

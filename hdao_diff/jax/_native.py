@@ -10,12 +10,12 @@ tell by rank, so `vmap` over any subset of operands (the fit's parameters over o
 copies nothing. A `vmap` over tangents alone (`jacfwd`) folds into the K tangents of one call.
 The recipe and the parameters, temperature included, are operands: a new kernel scale or
 temperature reuses the compiled executable. Absent normals / mask / tangents are (0,) arrays.
-`pixels` (N,) int32 (with `Config.pixels`; else (0,)) makes the kernel evaluate those output
+`pixels` (N,) int32 (with `CallStatics.pixels`; else (0,)) makes the kernel evaluate those output
 pixels only: ao, t_ao and the cotangent are then (B?, N) and (B?, K, N); indices vmapped per
 item run one call per item.
 
 Second-order derivatives (a JVP of the JVP or VJP primitive) run the compiled path
-(`hdao_diff.jax._gathers`) on the same operands; the temperature has no derivative here (a
+(`hdao_diff.jax._compiled`) on the same operands; the temperature has no derivative here (a
 clear error asks for kernel='compiled').
 """
 
@@ -37,10 +37,10 @@ from .._errors import HDAOError, ShapeError
 from .._native import NPARAM
 from .._params import ACCEPT_FLOOR, ANGLE_FLOOR, GATE_CENTRE
 from .._pattern import LANES, NORMAL_PAIRS
-from . import _gathers, _ops
+from . import _compiled, _ops
 
 
-class Config(NamedTuple):
+class CallStatics(NamedTuple):
     """A call's static configuration (the primitives' only parameter besides flags)."""
 
     total: float  # the recipe's normalisation total
@@ -52,19 +52,19 @@ class Config(NamedTuple):
 
 
 # Unbatched ranks of the operands; None: never batched (the recipe, the pixels) or absent.
-def _ranks(cfg: Config):
+def _ranks(cfg: CallStatics):
     return (2, 3 if cfg.normals else None, 2 if cfg.mask else None, 1, None, None, None)
 
 
 _N_IN = 7  # the operands every primitive starts with: z, normals, mask, params, recipe, pixels
 
 
-def _plane_rank(cfg: Config) -> int:
+def _plane_rank(cfg: CallStatics) -> int:
     """The rank of a per-pixel plane of the outputs and cotangents: (N,) or (H, W)."""
     return 1 if cfg.pixels else 2
 
 
-def _plane(cfg: Config, z, px) -> tuple[int, ...]:
+def _plane(cfg: CallStatics, z, px) -> tuple[int, ...]:
     return tuple(px.shape) if cfg.pixels else tuple(z.shape[-2:])
 
 
@@ -155,7 +155,7 @@ def _register() -> None:
                                         platform="cpu")
 
 
-def _attrs(cfg: Config):
+def _attrs(cfg: CallStatics):
     k = Effects(normals=cfg.normals).normalisation
     return dict(
         norm=np.float64(k * cfg.total),
@@ -370,8 +370,8 @@ class _Recipe(NamedTuple):
     pad: int
 
 
-def _compiled(cfg: Config, z, n, m, p, off, w, px):
-    """One unbatched item through the compiled path (`_gathers`): the primitives' meaning."""
+def _compiled_item(cfg: CallStatics, z, n, m, p, off, w, px):
+    """One unbatched item through the compiled path (`_compiled`): the primitives' meaning."""
     rec = _Recipe(gathers=off, weights=w, total=cfg.total, pad=cfg.pad)
     ao = _kernel.ao_definition(
         _ops, z, rec, p[0], p[1], p[2],
@@ -380,7 +380,7 @@ def _compiled(cfg: Config, z, n, m, p, off, w, px):
         accept_angle=p[4] if cfg.normals else None,
         mask=m if cfg.mask else None,
         temperature=p[5] if cfg.soft else None,
-        gather_loop=_gathers.gather_loop,
+        gather_loop=_compiled.gather_loop,
     )
     return _ops.at_pixels(ao, px) if cfg.pixels else ao
 
@@ -399,7 +399,7 @@ def _jvp_compiled(*args, cfg, has_t):
 
     def one(z, n, m, p, off, w, px, tz, tn, tp):
         def f(z, n, p):
-            return _compiled(cfg, z, n, m, p, off, w, px)
+            return _compiled_item(cfg, z, n, m, p, off, w, px)
 
         def tangent(tz, tn, tp):
             zeros = [jnp.zeros_like(x) for x in (z, n, p)]
@@ -414,7 +414,7 @@ def _jvp_compiled(*args, cfg, has_t):
 
 def _vjp_compiled(*args, cfg, need):
     def one(z, n, m, p, off, w, px, g):
-        _, pull = jax.vjp(lambda z, n, p: _compiled(cfg, z, n, m, p, off, w, px), z, n, p)
+        _, pull = jax.vjp(lambda z, n, p: _compiled_item(cfg, z, n, m, p, off, w, px), z, n, p)
         gz, gn, gp = pull(g)
         gp = gp.at[5].set(0.0)  # the VJP kernel's temperature entry
         return tuple(x if nd else jnp.zeros((0,), z.dtype)
@@ -476,7 +476,7 @@ def hdao(z, rec, reject, accept, intensity, *, normals=None, normal_scale=None,
     params = [reject, accept, intensity, normal_scale if normals is not None else 0.0,
               accept_angle if normals is not None else 0.0, t]
     p = jnp.stack([jnp.asarray(x, dt).reshape(()) for x in params])
-    cfg = Config(total=float(rec.total), pad=int(rec.pad), soft=soft,
+    cfg = CallStatics(total=float(rec.total), pad=int(rec.pad), soft=soft,
                  normals=normals is not None, mask=mask is not None, pixels=pixels is not None)
     return hdao_p.bind(
         z,

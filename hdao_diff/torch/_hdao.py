@@ -6,7 +6,7 @@ import torch
 
 from .. import _frontend
 from .._params import DEFAULTS
-from . import _fused, _ops, _run
+from . import _compiled, _ops, _run
 
 
 def hdao(
@@ -53,5 +53,5 @@ def hdao(
                           quality, kernel_scale, normals, normal_scale, accept_angle, mask,
                           temperature, pixels)
     # memory-lean backward, compiled on large images
-    ao = _run.run_kernel(kernel, _ops, *a.args, gather_loop=_fused.gather_loop, **a.kwargs)
+    ao = _run.run_kernel(kernel, _ops, *a.args, gather_loop=_compiled.gather_loop, **a.kwargs)
     return ao if pixels is not None else ao[:, None]

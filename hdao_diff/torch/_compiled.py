@@ -12,7 +12,7 @@ Two things make it fast on a CPU (docs/performance.md has the measurements):
 - the soft pair is evaluated in closed form without subnormal numbers (`_kernel.pair_value`):
   the sigmoids of far-off samples underflow through the subnormal range, where every x86
   operation takes a slow microcode assist;
-- every operand of a compiled gather is a 1-D slice of a flat, padded plane (`_Frame`), so
+- every operand of a compiled gather is a 1-D slice of a flat, padded plane (`_FlatLayout`), so
   inductor runs each gather's backward as one fused loop instead of writing some twenty
   intermediate planes to memory.
 
@@ -49,7 +49,7 @@ COMPILE_MIN_PIXELS = 128 * 128
 _BIAS = 1 << 12
 
 
-class _Frame:
+class _FlatLayout:
     """Flat views for the compiled gathers: every operand is a 1-D slice of a contiguous array.
 
     With 2-D windows of the padded planes, inductor gives the window reads a row-by-row loop and
@@ -87,7 +87,7 @@ def _start(p, wp, dx, dy):
 
 def _reader(p, wp, n):
     """`read(x_ext, dx, dy)` for `_kernel.gather_lanes`: the domain shifted by (dx, dy), read from
-    a flat padded plane (`_Frame.ext`)."""
+    a flat padded plane (`_FlatLayout.ext`)."""
 
     def read(x_ext, dx, dy):
         start = _start(p, wp, dx, dy)
@@ -97,7 +97,7 @@ def _reader(p, wp, n):
 
 
 def _fwd_gather(occ, zc, zp, fp, znc, znp, a, r, ia, ir, wts, bx, by, p, wp, cut):
-    """occ + this gather's weighted valleys, on flat frames (see `_Frame`); hard when ia is
+    """occ + this gather's weighted valleys, on flat frames (see `_FlatLayout`); hard when ia is
     None. Offsets carry `_BIAS`."""
 
     def soft(cen, sa, sb):
@@ -143,7 +143,7 @@ def _bwd_gather(G, gzc, gznc, acc, gzp, gznp, zc, zp, fp, znc, znp, a, r, ia, ir
     return gzc, gznc, acc, gzp, gznp
 
 
-_compiled: dict[str, object] = {}
+_compiled_fns: dict[str, object] = {}
 
 
 def _impl(name: str, fn, zc: torch.Tensor, *more: torch.Tensor):
@@ -152,18 +152,18 @@ def _impl(name: str, fn, zc: torch.Tensor, *more: torch.Tensor):
         torch.compiler.is_compiling()  # inside a user's torch.compile: let dynamo inline fn
         or _ops.transformed(zc, *more)  # torch.func's wrapped tensors: the eager ops batch them
         or zc.shape[-1] * zc.shape[-2] < COMPILE_MIN_PIXELS
-        or _compiled.get("broken")
+        or _compiled_fns.get("broken")
     ):
         return fn
-    if name not in _compiled:
-        _compiled[name] = torch.compile(fn, dynamic=True, fullgraph=True)
-    return _compiled[name]
+    if name not in _compiled_fns:
+        _compiled_fns[name] = torch.compile(fn, dynamic=True, fullgraph=True)
+    return _compiled_fns[name]
 
 
 def _flat_inputs(rec: Recipe, zc, zp, fp, znc, znp):
     """The frame and the flat operands of the compiled gathers: centres on the domain, sample
-    planes as ext (a zero-padding pad never reaches the result: see `_Frame`)."""
-    fr = _Frame(rec.pad, zc.shape[-2], zc.shape[-1])
+    planes as ext (a zero-padding pad never reaches the result: see `_FlatLayout`)."""
+    fr = _FlatLayout(rec.pad, zc.shape[-2], zc.shape[-1])
     nrm = znp is not None
     return fr, (fr.centre(zp), fr.ext(zp), fr.ext(fp),
                 fr.centre(znp) if nrm else None, fr.ext(znp) if nrm else None)
@@ -192,7 +192,7 @@ def _run(impl, fn, args):
     try:
         return impl(*args)
     except Exception as exc:  # e.g. no C++ toolchain: the eager function gives the same values
-        _compiled["broken"] = exc
+        _compiled_fns["broken"] = exc
         warnings.warn(f"hdao_diff: torch.compile of the fast path failed ({type(exc).__name__}: "
                       f"{exc}); its functions run eagerly from now on in this process (slower; "
                       "kernel='native' needs no compiler)", RuntimeWarning, stacklevel=2)
