@@ -8,12 +8,13 @@ left to autodiff because the rule is much cheaper to transpose:
   pass reduces them once instead of once per sample and broadcast (32 reductions per gather);
 - the tangent is linear in the depth tangent through one product per sample, and the scan body
   is under `jax.checkpoint`, so reverse mode stores only the carries and recomputes the rest.
-It is faster than autodiff of the same checkpointed scan in `jax.grad` (most w.r.t. the
-parameters alone) and in `jacfwd` (docs/performance.md). What is left of the reverse pass is
-XLA:CPU's: without multi-output loop fusion, each output of the reverse body (the centre
-gradient and the eight sample scatters) re-reads the sigmoid planes it materialises per gather.
-(The closed form that torch uses, `_kernel.pair_grads`, is slower here: XLA flushes subnormals
-itself, and the closed form's selects add planes.)
+Autodiff of the same checkpointed scan would reduce the parameter terms per sample, in
+`jax.grad` and in `jacfwd` alike (docs/performance.md compares them). What is left of the
+reverse pass is XLA:CPU's: without multi-output loop fusion, each output of the reverse body
+(the centre gradient and the eight sample scatters) re-reads the sigmoid planes it
+materialises per gather.
+(The closed form that torch uses, `_kernel.pair_grads`, is not used here: XLA flushes subnormals
+itself, so it avoids nothing, and its selects add planes.)
 """
 
 from __future__ import annotations

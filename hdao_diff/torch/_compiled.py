@@ -8,12 +8,12 @@ derivative of the soft valley test written out (`_kernel.pair_grads`). Its scatt
 sample texels lands in the padded gradient buffer; the replicate pad's own backward (autograd,
 outside) folds the border back.
 
-Two things make it fast on a CPU (docs/performance.md has the measurements):
+Two choices keep it cheap on a CPU (docs/performance.md compares the alternatives):
 - the soft pair is evaluated in closed form without subnormal numbers (`_kernel.pair_value`):
   the sigmoids of far-off samples underflow through the subnormal range, where every x86
   operation takes a slow microcode assist;
 - every operand of a compiled gather is a 1-D slice of a flat, padded plane (`_FlatLayout`), so
-  inductor runs each gather's backward as one fused loop instead of writing some twenty
+  inductor runs each gather's backward as one fused loop instead of writing its
   intermediate planes to memory.
 
 One gather is one function of symbolic offsets, compiled once by torch.compile (inductor) for
@@ -54,7 +54,7 @@ class _FlatLayout:
 
     With 2-D windows of the padded planes, inductor gives the window reads a row-by-row loop and
     the contiguous planes a flat one, cannot fuse the two and writes every shared intermediate
-    of the backward to memory (~20 planes per gather). Flattened, a window at offset (dx, dy) is
+    of the backward to memory (many planes per gather). Flattened, a window at offset (dx, dy) is
     the slice at `_start(p, wp, dx, dy)` of the padded plane, flattened and padded by p at both
     ends. The domain is the h rows of the padded frame, border columns included: those pixels
     read neighbouring rows' texels (finite), and their upstream gradient is 0.

@@ -309,7 +309,7 @@ class _Native(torch.autograd.Function):
     @staticmethod
     def forward(z, normals, mask, params, rec, temperature, pixels):
         # in plain eager the op's function itself: the dispatcher adds nothing but, on its
-        # first call, the import of torch._dynamo (seconds)
+        # first call, the import of torch._dynamo, which plain eager use need not pay
         fwd = hdao_op if _ops.transformed(z, normals, params, pixels) else _forward
         return fwd(z, normals, mask, params, *_recipe(rec), temperature is not None, pixels)
 
