@@ -2,8 +2,8 @@
 checks, the learnable parameters' storage), the forward pass up to the AO, and params.json.
 
 A backend's module subclasses `ModuleBase` and supplies a `Backend` (its array checks, depth
-functions and operator, and its leading batch dims: ("B",) for torch, () for JAX), `values()`
-and `_set_resolution`.
+functions and operator, and its leading batch dims: ("B",) for torch, () for JAX) and
+`values()`.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ class Setup:
 
 
 def setup(values: tuple[float, ...], quality, kernel_scale, depth_kind, near, far, msaa_resolve,
-          temperature, learnable) -> Setup:
+          temperature, learnable, resolution=None) -> Setup:
     """Check a module's constructor arguments (`values`: the five parameters, PARAM_NAMES order)."""
     learnable = check_learnable(learnable)
     v = check_learnable_values(dict(zip(PARAM_NAMES, values, strict=True)), learnable)
@@ -73,7 +73,7 @@ def setup(values: tuple[float, ...], quality, kernel_scale, depth_kind, near, fa
         quality=check_quality(quality),
         kernel_scale=ks,
         #: None: kernel_scale applies at every size; (W, H): it was chosen at that size.
-        kernel_scale_resolution=None,
+        kernel_scale_resolution=resolution,
         depth_kind=depth_kind,
         near=near,
         far=far,
@@ -86,7 +86,9 @@ def setup(values: tuple[float, ...], quality, kernel_scale, depth_kind, near, fa
 
 def constructor(store: Callable[[Any, Setup, Any], None]) -> Callable[..., None]:
     """The modules' one `__init__` (the same signature for both): it checks the arguments
-    (`setup`), then `store(self, setup, blur)` keeps them the backend's way."""
+    (`setup`), then `store(self, setup, blur)` keeps them the backend's way.
+    `_kernel_scale_resolution` is `from_params`' (the size a params file's scale was fitted at):
+    set at construction, since an equinox module is frozen after it."""
 
     def __init__(
         self,
@@ -105,10 +107,11 @@ def constructor(store: Callable[[Any, Setup, Any], None]) -> Callable[..., None]
         temperature: float | None = None,
         learnable: str | Iterable[str] | None = DEFAULT_LEARNABLE,
         blur: bool | int | Mapping[str, Any] | None = None,
+        _kernel_scale_resolution: tuple[int, int] | None = None,
     ) -> None:
         st = setup((reject_radius, accept_radius, intensity, normal_scale, accept_angle),
                    quality, kernel_scale, depth_kind, near, far, msaa_resolve, temperature,
-                   learnable)
+                   learnable, _kernel_scale_resolution)
         store(self, st, blur)
 
     return __init__
@@ -165,8 +168,7 @@ def _check_depth_and_color(be: Backend, depth, color) -> None:
 class ModuleBase:
     """Properties and methods the torch and equinox `HDAO` share (see `hdao_diff.torch.HDAO`).
 
-    A subclass sets `_backend` and defines `values()` (the five current values) and
-    `_set_resolution(resolution)` (the `kernel_scale_resolution` a params file states)."""
+    A subclass sets `_backend` and defines `values()` (the five current values)."""
 
     _backend: Backend
 
@@ -214,9 +216,7 @@ class ModuleBase:
         options except quality and kernel_scale (they come from the file). The fitted kernel
         scale is rescaled per axis whenever the input size differs from the file's resolution."""
         kwargs, resolution = module_kwargs(source, config)
-        module = cls(**kwargs)
-        module._set_resolution(resolution)
-        return module
+        return cls(**kwargs, _kernel_scale_resolution=resolution)
 
     def to_params(self, resolution: tuple[int, int] | None = None) -> dict[str, Any]:
         """The params.json dict of the current values (all five parameters, quality, kernel

@@ -24,9 +24,9 @@ class HDAO(_module_config.ModuleBase, eqx.Module):
     __call__(depth, normals=None, mask=None, color=None, pixels=None): depth (H, W) or MSAA
     samples (S, H, W), S in 1, 2, 4, 8; normals (3, H, W); mask (H, W) bool; color (C, H, W).
     Returns AO (H, W), or color * AO (C, H, W); with `pixels` ((N,) int32/int64 flat indices,
-    see `hdao_diff.jax.hdao`) AO (N,) at those pixels, or color * AO there (C, N). `blur`
-    exists for the same signature but must be None: the blur is
-    kornia's (torch-only) joint bilateral filter.
+    see `hdao_diff.jax.hdao`) AO (N,) at those pixels, or color * AO there (C, N). The
+    constructor's `blur` exists for the same signature but must be None: the blur is kornia's
+    (torch-only) joint bilateral filter.
     """
 
     u: dict[str, Array]
@@ -41,7 +41,6 @@ class HDAO(_module_config.ModuleBase, eqx.Module):
     far: float | None = eqx.field(static=True)
     msaa_resolve: str = eqx.field(static=True)
     temperature: float | None = eqx.field(static=True)
-    blur: None = eqx.field(static=True)
 
     _backend = _module_config.Backend(_ops, linearize_depth, resolve_msaa, hdao, (), False)
 
@@ -55,18 +54,12 @@ class HDAO(_module_config.ModuleBase, eqx.Module):
             setattr(self, k, v)
         self.u = {n: jnp.asarray(v, dtype=float) for n, v in st.u.items()}
         self.fixed = st.fixed
-        self.blur = None
 
     __init__ = _module_config.constructor(_store)
 
     def values(self) -> dict[str, Any]:
         """The five current parameter values, differentiable w.r.t. `u`."""
         return from_unconstrained(self.u, jnp, self.fixed)
-
-    def _set_resolution(self, resolution: tuple[int, int]) -> None:
-        # The resolution is not a constructor option (the constructor matches torch's), and
-        # equinox modules are frozen after __init__: set the one static field directly.
-        object.__setattr__(self, "kernel_scale_resolution", resolution)
 
     def __call__(
         self,

@@ -67,9 +67,6 @@ class HDAO(_module_config.ModuleBase, nn.Module):
         fixed = {n: getattr(self, f"fixed_{n}") for n in PARAM_NAMES if n not in self.learnable}
         return from_unconstrained(raw, torch, fixed)
 
-    def _set_resolution(self, resolution: tuple[int, int]) -> None:
-        self.kernel_scale_resolution = resolution
-
     def forward(
         self,
         depth: torch.Tensor,
