@@ -21,8 +21,12 @@ import pytest
 
 try:
     from tests.helpers import scenes
+    from tests.helpers.compare import assert_bindings_close as _close
+    from tests.helpers.plain import PARAMS, grad_scene
 except ImportError:  # tests/ is not a package: pytest put tests/ itself on sys.path
     from helpers import scenes
+    from helpers.compare import assert_bindings_close as _close
+    from helpers.plain import PARAMS, grad_scene
 
 import hdao_diff
 from hdao_diff import _dispatch
@@ -30,10 +34,7 @@ from hdao_diff import _dispatch
 # torch's own JVP decompositions and inductor still call the deprecated torch.jit.script.
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script:DeprecationWarning")
 
-# Tolerances: values and gradients of two float64 kernels of the same function.
-RTOL, ATOL = 1e-10, 1e-10
 _ERROR_IF = "_error.<locals>."  # eqx.error_if's callbacks: the front-end's input checks
-PARAMS = (0.07, 0.00312, 2.14, 0.3, 0.9)  # reject, accept, intensity, normal_scale, angle
 H, W = 11, 13
 
 # (name, quality, kernel_scale, normals?, mask?, temperature)
@@ -49,18 +50,10 @@ IDS = [c[0] for c in CASES]
 def _scene(seed=4):
     """Depth with sky, normals of all lengths but none zero (n / |n| is not smooth at 0, where
     kernels may differ by rounding), a random mask."""
-    z = scenes.add_sky(scenes.random_field(H, W, seed=seed), "blobs")
-    n = scenes.flat_and_rough_normals(H, W, seed=seed)
+    z, n, m = grad_scene(H, W, seed)
     zero = (n * n).sum(0) < 1e-6
     n[:, zero] = np.array([0.1, 0.2, -0.9])[:, None]
-    return z, n, scenes.random_mask(H, W, seed=seed)
-
-
-def _close(a, b, what):
-    a, b = np.asarray(a), np.asarray(b)
-    assert a.shape == b.shape, what
-    assert np.all(np.isfinite(a)), what
-    np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL, err_msg=what)
+    return z, n, m
 
 
 @pytest.fixture(scope="module")
