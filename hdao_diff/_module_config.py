@@ -138,7 +138,7 @@ class Backend:
     `channel`: its operator takes Z with a channel axis (torch's (B, 1, H, W)), so depth always
     has a sample axis; without one (JAX's (H, W)) the sample axis is optional."""
 
-    ops: Any  # the backend's `_ops`: is_array, ARRAY, kind, to_host
+    ops: Any  # the backend's `_inputs`: is_array, ARRAY, kind, to_host
     linearize_depth: Callable
     resolve_msaa: Callable
     hdao: Callable

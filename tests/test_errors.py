@@ -1,6 +1,6 @@
 """Bad input to hdao / linearize_depth / resolve_msaa gets a typed error naming the argument,
 in both backends; under `jax.jit` the value checks are `eqx.error_if` run-time
-errors (torch.compile leaves them unchecked, documented in hdao_diff/torch/_ops.py)."""
+errors (torch.compile leaves them unchecked, documented in hdao_diff/torch/_inputs.py)."""
 
 from __future__ import annotations
 

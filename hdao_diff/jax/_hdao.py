@@ -6,7 +6,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .. import _frontend
 from .._params import DEFAULTS
-from . import _compiled, _ops, _run
+from . import _compiled, _inputs, _ops, _run
 
 
 def hdao(
@@ -34,7 +34,7 @@ def hdao(
     may also be a traced scalar, so a temperature schedule (the fit's continuation) reuses one
     compiled function.
     """
-    a = _frontend.prepare(_ops, (), False, z, reject_radius, accept_radius, intensity, quality,
+    a = _frontend.prepare(_inputs, (), False, z, reject_radius, accept_radius, intensity, quality,
                           kernel_scale, normals, normal_scale, accept_angle, mask, temperature,
                           pixels)
     return _run.run_kernel(kernel, _ops, *a.args, gather_loop=_compiled.gather_loop,

@@ -11,7 +11,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from .. import _module_config
 from .._errors import ParameterError
 from .._reparam import from_unconstrained
-from . import _ops
+from . import _inputs, _ops
 from ._depth import linearize_depth, resolve_msaa
 from ._hdao import hdao
 
@@ -42,7 +42,7 @@ class HDAO(_module_config.ModuleBase, eqx.Module):
     msaa_resolve: str = eqx.field(static=True)
     temperature: float | None = eqx.field(static=True)
 
-    _backend = _module_config.Backend(_ops, linearize_depth, resolve_msaa, hdao, (), False)
+    _backend = _module_config.Backend(_inputs, linearize_depth, resolve_msaa, hdao, (), False)
 
     def _store(self, st: _module_config.Setup, blur) -> None:
         if blur is not None and blur is not False:

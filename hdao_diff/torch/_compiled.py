@@ -40,7 +40,7 @@ import torch.nn.functional as F
 
 from .. import _kernel
 from .._pattern import Recipe
-from . import _ops
+from . import _inputs, _ops
 
 #: Images smaller than this run eagerly: kernel launches, not arithmetic, dominate.
 COMPILE_MIN_PIXELS = 128 * 128
@@ -150,7 +150,7 @@ def _impl(name: str, fn, zc: torch.Tensor, *more: torch.Tensor):
     """The compiled version of fn for large images while inductor works, else fn."""
     if (
         torch.compiler.is_compiling()  # inside a user's torch.compile: let dynamo inline fn
-        or _ops.transformed(zc, *more)  # torch.func's wrapped tensors: the eager ops batch them
+        or _inputs.transformed(zc, *more)  # torch.func's wrapped tensors: the eager ops batch them
         or zc.shape[-1] * zc.shape[-2] < COMPILE_MIN_PIXELS
         or _compiled_fns.get("broken")
     ):
@@ -238,7 +238,7 @@ class _Gathers(torch.autograd.Function):
 
     @staticmethod
     def jvp(ctx, _rec, tzc, tzp, _tfp, tznc, tznp, ta, tr, tia, tir):
-        _ops.forward_over_forward("compiled")
+        _inputs.forward_over_forward("compiled")
         rec = ctx.rec
         zc, zp, fp, znc, znp, a, r, ia, ir = ctx.saved_tensors
         wts = torch.as_tensor(rec.weights, dtype=zc.dtype, device=zc.device)

@@ -6,8 +6,9 @@ import torch
 
 from .. import _depth
 from .._checks import image_size
+from .._errors import ShapeError
 from .._params import MSAA_MODES, check_choice
-from . import _ops
+from . import _inputs, _ops
 
 
 def linearize_depth(depth: torch.Tensor, near: float, far: float, kind: str) -> torch.Tensor:
@@ -16,9 +17,9 @@ def linearize_depth(depth: torch.Tensor, near: float, far: float, kind: str) -> 
     kind: "hardware" (0 at near, 1 at far), "reversed" (1 at near, 0 at far) or "linear" (the
     buffer holds camera Z already). Any shape; float64 stays float64, other floats give float32.
     """
-    d = _ops.float_input("depth", depth)
+    d = _inputs.float_input("depth", depth)
     _depth.check_not_empty(tuple(d.shape))
-    if _ops.eager():
+    if _inputs.eager():
         dd = d.detach()
         _depth.check_depth_values(kind, dd.isnan().any(), dd.min(), dd.max(), near, far)
     return _depth.linearize(_ops, d, near, far, kind)
@@ -28,14 +29,14 @@ def resolve_msaa(z_samples: torch.Tensor, mode: str = "min") -> torch.Tensor:
     """One camera Z per pixel from (B, S, H, W) samples: min (nearest), max (farthest), sample0."""
     check_choice("mode", mode, MSAA_MODES)
     if not isinstance(z_samples, torch.Tensor):
-        raise _ops.ShapeError(f"z_samples: expected a torch.Tensor, got {type(z_samples)}")
+        raise ShapeError(f"z_samples: expected a torch.Tensor, got {type(z_samples)}")
     image_size("z_samples", tuple(z_samples.shape), ("B", "S"), 0)
     if z_samples.shape[1] < 1:
-        raise _ops.ShapeError(
+        raise ShapeError(
             f"z_samples: expected S >= 1 samples at dim 1, got shape {tuple(z_samples.shape)}"
         )
-    z = _ops.float_input("z_samples", z_samples)
-    _ops.no_nan("z_samples", z)
+    z = _inputs.float_input("z_samples", z_samples)
+    _inputs.no_nan("z_samples", z)
     if mode == "min":
         return z.amin(dim=1, keepdim=True)
     if mode == "max":

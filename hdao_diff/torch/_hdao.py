@@ -6,7 +6,7 @@ import torch
 
 from .. import _frontend
 from .._params import DEFAULTS
-from . import _compiled, _ops, _run
+from . import _compiled, _inputs, _ops, _run
 
 
 def hdao(
@@ -49,7 +49,7 @@ def hdao(
         (B, 1, H, W) AO in [0, 1]; float64 for float64 input, else float32. With `pixels`:
         (B, N), the AO at those pixels.
     """
-    a = _frontend.prepare(_ops, ("B",), True, z, reject_radius, accept_radius, intensity,
+    a = _frontend.prepare(_inputs, ("B",), True, z, reject_radius, accept_radius, intensity,
                           quality, kernel_scale, normals, normal_scale, accept_angle, mask,
                           temperature, pixels)
     # memory-lean backward, compiled on large images

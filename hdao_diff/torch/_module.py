@@ -9,7 +9,7 @@ from .. import _module_config
 from .._errors import ParameterError
 from .._params import PARAM_NAMES
 from .._reparam import from_unconstrained
-from . import _ops
+from . import _inputs, _ops
 from ._blur import blur_ao, check_blur
 from ._depth import linearize_depth, resolve_msaa
 from ._hdao import hdao
@@ -43,7 +43,7 @@ class HDAO(_module_config.ModuleBase, nn.Module):
     once, since the gather offsets are Python ints derived from it.
     """
 
-    _backend = _module_config.Backend(_ops, linearize_depth, resolve_msaa, hdao, ("B",), True)
+    _backend = _module_config.Backend(_inputs, linearize_depth, resolve_msaa, hdao, ("B",), True)
 
     def _store(self, st: _module_config.Setup, blur) -> None:
         nn.Module.__init__(self)

@@ -31,7 +31,7 @@ from .. import _dispatch, _kernel
 from .._errors import ShapeError
 from .._native import NPARAM, _check, make_config
 from .._pattern import Recipe
-from . import _ops
+from . import _inputs, _ops
 
 # Loaded (or its absence recorded) at import: torch.compile cannot trace the load (ctypes
 # defines classes), and a first call inside a compiled region would.
@@ -310,7 +310,7 @@ class _Native(torch.autograd.Function):
     def forward(z, normals, mask, params, rec, temperature, pixels):
         # in plain eager the op's function itself: the dispatcher adds nothing but, on its
         # first call, the import of torch._dynamo, which plain eager use need not pay
-        fwd = hdao_op if _ops.transformed(z, normals, params, pixels) else _forward
+        fwd = hdao_op if _inputs.transformed(z, normals, params, pixels) else _forward
         return fwd(z, normals, mask, params, *_recipe(rec), temperature is not None, pixels)
 
     @staticmethod
@@ -341,7 +341,7 @@ class _Native(torch.autograd.Function):
 
     @staticmethod
     def jvp(ctx, tz, tn, _tm, tp, _rec, _t, _px):
-        _ops.forward_over_forward("native")
+        _inputs.forward_over_forward("native")
         z, normals, mask, params = ctx.saved_tensors
         st = _Static(ctx.rec, ctx.temperature, (tz is not None, tn is not None, tp is not None),
                      ctx.pixels)
@@ -370,7 +370,7 @@ class _NativeVJP(torch.autograd.Function):
 
     @staticmethod
     def forward(g, z, normals, mask, params, res, st):
-        vjp = vjp_op if _ops.transformed(g, z, normals, params, st.pixels) else _vjp
+        vjp = vjp_op if _inputs.transformed(g, z, normals, params, st.pixels) else _vjp
         got = _grads(g, z, normals, mask, params, res, *_recipe(st.rec),
                      st.temperature is not None, st.needs, vjp=vjp, pixels=st.pixels)
         return tuple(x for x in got if x is not None)
@@ -440,7 +440,7 @@ class _NativeJVP(torch.autograd.Function):
 
     @staticmethod
     def jvp(ctx, *_tangents):
-        _ops.forward_over_forward("native")
+        _inputs.forward_over_forward("native")
         raise AssertionError("unreachable: forward over forward mode is refused above")
 
 
