@@ -137,7 +137,11 @@ def measure(names, *, pixels: str, buffer_spp: int, work: str, done=print) -> li
         for px in runs:
             tag = f"{name}-{px}"
             row = {"name": name, "resolution": f"{w}x{h}", "views": views, "budget": px,
-                   "render": _groundtruth(work, tag, w, h, views, px), **_fit(work, tag, exrs, px)}
+                   "render": _groundtruth(work, tag, w, h, views, px)}
+            try:
+                row.update(_fit(work, tag, exrs, px))
+            except RuntimeError as exc:  # a refused fit is a result of the table
+                row["failed"] = str(exc).strip().splitlines()[-1]
             print(json.dumps(row), flush=True)
             results.append(row)
             done(results)
@@ -146,7 +150,7 @@ def measure(names, *, pixels: str, buffer_spp: int, work: str, done=print) -> li
 
 def _extrapolated(results: list[dict]) -> list[dict]:
     """All-pixels rows for the sizes not run: the largest measured one, scaled by pixels."""
-    full = [r for r in results if r["budget"] == "all"]
+    full = [r for r in results if r["budget"] == "all" and "failed" not in r]
     if not full:
         return []
     base = max(full, key=lambda r: r["pixels"] or 0)
@@ -184,6 +188,10 @@ def table(results: list[dict], missing: list[str], args) -> str:
     ]
     for r in results + _extrapolated(results):
         ex = " (extrapolated)" if r.get("extrapolated") else ""
+        if "failed" in r:
+            lines.append(f"| {r['views']} | {r['resolution']} | {r['budget']} | "
+                         f"{r['render']:.1f} | failed: {r['failed']} | | | | |")
+            continue
         grid = f"{r['grid']:.1f}" if r.get("grid") is not None else "-"
         rss = f"{r['rss']:.0f}" if r.get("rss") else "-"
         lines.append(f"| {r['views']} | {r['resolution']} | {r['budget']}{ex} | "
@@ -223,9 +231,15 @@ def main(argv=None) -> int:
         work = args.work or tmp
         os.makedirs(work, exist_ok=True)
 
+        saved = os.path.join(work, "results.json")  # rows of earlier runs in this work dir
+        earlier = [r for r in (_read(saved) if os.path.exists(saved) else [])
+                   if r["name"] not in names]
+
         def done(results: list[dict]) -> None:  # the table so far: a cut-short run keeps it
-            measured = {r["name"] for r in results}
-            write_text(args.out, table(results, [n for n in known if n not in measured], args))
+            rows = sorted(earlier + results, key=lambda r: known.index(r["name"]))
+            write_text(saved, json.dumps(rows))
+            measured = {r["name"] for r in rows}
+            write_text(args.out, table(rows, [n for n in known if n not in measured], args))
             print(f"wrote {args.out}", flush=True)
 
         measure(names, pixels=args.pixels, buffer_spp=args.buffer_spp, work=work, done=done)
