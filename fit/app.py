@@ -555,7 +555,7 @@ def _lines(p: ViewGroup, r: FitResult, s: _Scores, hlsl, pixels, *, out, candida
         f"{', '.join(f'{c[0]:g}' for c in candidates)}); solver result {r.solver_result}",
         f"hard MSE {m_d['mse']:.6f} (default) -> {m_f['mse']:.6f} (fitted), "
         f"{_ratio(m_f['mse'], m_d['mse']):.2f}x{vs_grid} (loss {r.loss}); wrote "
-        f"{out}/params.json, hdao_constants.hlsl, report.png",
+        f"{out}/params.json, hdao_constants.hlsl, hdao.hlsl, hdao.glsl, hdao.wgsl, report.png",
         hlsl,
     ]
     if s.estimates["fitted"] is not None:
