@@ -1,14 +1,14 @@
 """Milliseconds of the emitted HDAO pass per frame through wgpu; writes docs/shaders.md.
 
-    python -m benchmarks.shaders              # 1920x1080, qualities 1..4
+    python -m benchmarks.shaders              # 1920x1080, every quality level
     python -m benchmarks.shaders --size 640x360 --repeats 3
 
 On the adapter wgpu picks (lavapipe, Mesa's CPU Vulkan device, where there is no GPU): each
-language's compute form and WGSL's full-screen fragment pass, baked constants (the sample's
-defaults), linear depth, no normals; plus quality 4 with normals and a mask. Each figure is the
-median of `--repeats` passes, each submitted alone and waited for, after one warm-up (which
-compiles the pipeline). For scale, the native CPU kernel's hard mode on the same frame (torch,
-float32, this machine's threads).
+language's compute form and WGSL's full-screen fragment pass at every quality level, baked constants
+(the sample's defaults), linear depth, no normals; plus the highest quality with normals and a mask.
+Each figure is the median of `--repeats` passes, each submitted alone and waited for, after one
+warm-up (which compiles the pipeline). For scale, the native CPU kernel's hard mode on the same
+frame (torch, float32, this machine's threads).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.bench import scene
-from hdao_diff import DEFAULTS, atomic_path
+from hdao_diff import DEFAULTS, QUALITIES, atomic_path, default_kernel_scale
 from hdao_diff.shaders import Runner, adapter_name, emit
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -33,7 +33,8 @@ FORMS = (("hlsl", "compute"), ("glsl", "compute"), ("wgsl", "compute"), ("wgsl",
 def _params(quality: int, w: int, h: int) -> dict:
     return {**{k: DEFAULTS[k] for k in ("reject_radius", "accept_radius", "intensity",
                                         "normal_scale", "accept_angle")},
-            "quality": quality, "kernel_scale": [w / 1024, h / 768], "resolution": [w, h]}
+            "quality": quality, "kernel_scale": list(default_kernel_scale(w, h)),
+            "resolution": [w, h]}
 
 
 def _native_ms(z, normals, mask, quality, repeats) -> float:
@@ -69,7 +70,7 @@ def main(argv=None) -> None:
     mask = rng.random((h, w)) < 0.9
     load = [os.getloadavg()[0]]
     rows = []
-    cases = [(q, False) for q in (1, 2, 3, 4)] + [(4, True)]
+    cases = [(q, False) for q in QUALITIES] + [(QUALITIES[-1], True)]
     for quality, effects in cases:
         p = _params(quality, w, h)
         extra = dict(normals=normals.astype(np.float32), mask=mask) if effects else {}
@@ -87,13 +88,14 @@ def main(argv=None) -> None:
         rows.append(row)
     load.append(os.getloadavg()[0])
     keys = [f"{lang} {stage}" for lang, stage in FORMS] + ["native CPU kernel"]
+    sx, sy = default_kernel_scale(w, h)
     lines = [
         "# The emitted shaders' timings",
         "",
         "Written by `python -m benchmarks.shaders` (do not edit by hand). Milliseconds per "
         f"{w}x{h} frame, the median of {a.repeats} passes each submitted alone and waited for, "
         "after a warm-up; baked constants (the sample's defaults, kernel scale "
-        f"({w / 1024:g}, {h / 768:g})), linear depth.",
+        f"({sx:g}, {sy:g})), linear depth.",
         "",
         f"Adapter: {adapter_name()}; CPU: {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} cores, load average {load[0]:.1f} at the start and {load[1]:.1f} "

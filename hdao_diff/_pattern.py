@@ -53,7 +53,8 @@ WEIGHTS: tuple[tuple[tuple[float, float, float, float], ...], ...] = (
     ),
 )
 
-#: Normalisation totals for quality 1..4: the sample's constants (from unrounded weights).
+#: Normalisation totals per quality (QUALITIES order): the sample's constants (from unrounded
+#: weights).
 TOTAL_WEIGHTS: tuple[float, ...] = (5.30864, 11.39610, 17.92677, 24.93639)
 
 #: Normal rejection test: pair offsets (not kernel-scaled); each mirror is -(offset + (1, 1)).
@@ -67,19 +68,21 @@ MSAA_POSITIONS: dict[int, tuple[tuple[int, int], ...]] = {
     8: ((1, -3), (-1, 3), (5, 1), (-3, -5), (-5, 5), (-7, -1), (3, 7), (7, -7)),
 }
 
-QUALITIES = (1, 2, 3, 4)
+#: The quality levels: quality q runs the first q rings.
+QUALITIES: tuple[int, ...] = tuple(range(1, len(RINGS) + 1))
 
-#: The largest kernel scale per axis: it keeps every ring offset (at most 7 * scale + 1
-#: texels) far inside the kernels' 32-bit texel offsets.
+#: The largest kernel scale per axis: it keeps every ring offset (at most the largest RINGS
+#: coordinate times the scale, plus 1 texel) far inside the kernels' 32-bit texel offsets.
 MAX_KERNEL_SCALE = 65536.0
 REFERENCE_SIZE = (1024, 768)
 
 
 def check_quality(quality: object) -> int:
+    expected = f"quality: expected an int in {QUALITIES[0]}..{QUALITIES[-1]}"
     if isinstance(quality, bool) or not isinstance(quality, (int, np.integer)):
-        raise ParameterError(f"quality: expected an int in 1..4, got {quality!r}")
+        raise ParameterError(f"{expected}, got {quality!r}")
     if int(quality) not in QUALITIES:
-        raise ParameterError(f"quality: expected an int in 1..4, got {quality}")
+        raise ParameterError(f"{expected}, got {quality}")
     return int(quality)
 
 

@@ -14,11 +14,11 @@
 # %% [markdown]
 # # Accuracy against time: which quality level to pick
 #
-# HDAO's quality level is its number of sample rings (1 to 4: 8, 24, 48 or 80 twin pairs per
-# pixel). More rings cost more texture reads; whether they buy accuracy depends on the scene.
-# The study `python -m benchmarks.study` (`make study`) measures both sides: each scene is
-# fitted against ray-traced AO at every quality level (as `hdao-fit` does), the fitted error is
-# scored in hard mode, and the JAX forward pass of a full frame is timed. It writes
+# HDAO's quality level is its number of sample rings (one of `hdao_diff.QUALITIES`; each ring adds
+# more twin pairs per pixel). More rings cost more texture reads; whether they buy accuracy depends
+# on the scene. The study `python -m benchmarks.study` (`make study`) measures both sides: each
+# scene is fitted against ray-traced AO at every quality level (as `hdao-fit` does), the fitted
+# error is scored in hard mode, and the JAX forward pass of a full frame is timed. It writes
 # `docs/accuracy_vs_time.json`; this notebook loads it and reads the trade-off off the numbers.
 #
 # If that file is missing (a fresh checkout before `make study`), the notebook runs the study's

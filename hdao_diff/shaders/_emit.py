@@ -12,7 +12,7 @@ from typing import Any
 from .._errors import ParameterError
 from .._params import DEPTH_KINDS, check_choice
 from .._params_file import _read, load_params, load_report
-from .._pattern import NORMAL_PAIRS, TOTAL_WEIGHTS
+from .._pattern import NORMAL_PAIRS, QUALITIES, TOTAL_WEIGHTS
 from . import _pass, _resources
 from ._constants import float_literal, parameter_values
 from ._syntax import SYNTAX, Syntax
@@ -33,7 +33,7 @@ UNIFORM_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("g_fHDAOIntensity", "float", "intensity"),
     ("g_fNormalScale", "float", "normal scale (with normals)"),
     ("g_fAcceptAngle", "float", "accept angle, a cosine (with normals)"),
-    ("g_iHDAOQuality", "int", "quality, 1..4 rings"),
+    ("g_iHDAOQuality", "int", f"quality, {QUALITIES[0]}..{QUALITIES[-1]} rings"),
     ("g_fHDAOKernelScaleX", "float", "kernel scale x at the fitted size"),
     ("g_fHDAOKernelScaleY", "float", "kernel scale y at the fitted size"),
     ("g_fHDAOFittedWidth", "float", "width the kernel scale was fitted at"),

@@ -29,7 +29,8 @@ def hdao(
     Args:
         z: (B, 1, H, W) camera-space Z (positive, away from the camera); +inf is sky (AO = 1).
         reject_radius, accept_radius, intensity: the sample's parameters (floats or 0-d tensors).
-        quality: number of sample rings, 1..4 (2, 6, 12, 20 gathers).
+        quality: number of sample rings, one of `hdao_diff.QUALITIES` (quality q gathers the first
+            q rings of the pattern, `hdao_diff._pattern.RINGS`).
         kernel_scale: None for the shader's (W/1024, H/768), or an explicit (sx, sy).
         normals: optional (B, 3, H, W) camera-space normals (normalised here; zero = none).
         normal_scale, accept_angle: the normals path's parameters (used only with normals).

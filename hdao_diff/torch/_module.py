@@ -23,10 +23,10 @@ class HDAO(_module_config.ModuleBase, nn.Module):
     others are buffers `fixed_<name>`. Read current values as attributes (`module.intensity`) or
     `values()`.
 
-    Options: quality 1..4; kernel_scale None (the shader's W/1024, H/768) or (sx, sy) used at every
-    size, or, after `from_params`, the fitted scale rescaled from `kernel_scale_resolution` to the
-    input size; depth_kind "linear" | "hardware" | "reversed" (the last two need near, far;
-    linear ignores them);
+    Options: quality, one of `hdao_diff.QUALITIES`; kernel_scale None (the shader's W/1024,
+    H/768) or (sx, sy) used at every size, or, after `from_params`, the fitted scale rescaled from
+    `kernel_scale_resolution` to the input size; depth_kind, one of `hdao_diff.DEPTH_KINDS`
+    ("linear" ignores near, far; the others need them);
     msaa_resolve "min" | "max" | "sample0"; temperature None (exact shader) or a float > 0 (soft,
     differentiable in the radii); blur None, True, an odd kernel size, a dict of `Blur` fields or
     a `hdao_diff.torch.Blur` (kornia's joint bilateral filter guided by camera Z).
