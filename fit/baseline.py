@@ -64,30 +64,49 @@ def _errors(targets, aos, loss):
     return jnp.mean(jnp.stack(errs))
 
 
+def _occlusions(targets, p, kernel_scale, quality):
+    """Per view intensity * S at intensity 1, i.e. S: AO = 1 - clip(intensity * S, 0, 1), so
+    one op call gives every intensity's AO at the row's other parameters (S is never above 1)."""
+    return [1.0 - view_ao(t, {**p, "intensity": 1.0}, kernel_scale, quality, None)
+            for t in targets]
+
+
+def _errors_at(targets, occ, intensity, loss):
+    return _errors(targets, [1.0 - jnp.clip(intensity * s, 0.0, 1.0) for s in occ], loss)
+
+
 @functools.lru_cache(maxsize=32)
 def _compiled_scorer(names: tuple[str, ...], kernel_scale: tuple[float, float], quality: int,
-                     loss: str, profile: bool):
-    def score(targets, row):
+                     loss: str, mode: str):
+    """mode "plain": (row) -> (error, intensity); "profile": the row's best intensity searched
+    from its own; "intensities": (row, intensities (M,)) -> (M,) errors, the row's intensity
+    replaced by each."""
+    def score(targets, row, extra):
         p = {n: row[i] for i, n in enumerate(names)}
-        if not profile:
+        if mode == "plain":
             aos = [view_ao(t, p, kernel_scale, quality, None) for t in targets]
             return _errors(targets, aos, loss), p["intensity"]
-        # AO = 1 - clip(intensity * S, 0, 1): one op call at intensity 1 gives S (never above
-        # 1), and every other intensity's AO follows from it
-        occ = [1.0 - view_ao(t, {**p, "intensity": 1.0}, kernel_scale, quality, None)
-               for t in targets]
-
-        def at(log_i):
-            i = 10.0**log_i
-            return _errors(targets, [1.0 - jnp.clip(i * s, 0.0, 1.0) for s in occ], loss)
-
+        occ = _occlusions(targets, p, kernel_scale, quality)
+        at = lambda log_i: _errors_at(targets, occ, 10.0**log_i, loss)
+        if mode == "intensities":
+            return jax.vmap(lambda i: _errors_at(targets, occ, i, loss))(extra)
         log_i = jnp.log10(p["intensity"])
         for span in PROFILE_SPANS:
             cand = log_i + jnp.linspace(-span, span, PROFILE_POINTS)
             log_i = cand[jnp.argmin(jax.vmap(at)(cand))]
         return at(log_i), 10.0**log_i
 
-    return eqx.filter_jit(eqx.filter_vmap(score, in_axes=(None, 0)))
+    return eqx.filter_jit(eqx.filter_vmap(score, in_axes=(None, 0, None)))
+
+
+def _chunked(fn, data, P: np.ndarray, extra):
+    """``fn`` over the rows of P in chunks of `CHUNK` (the last padded with its last row);
+    the outputs' leaves concatenated and cut back to len(P) rows."""
+    pad = (-len(P)) % CHUNK
+    Pp = np.concatenate([P, np.repeat(P[-1:], pad, 0)]).astype(np.float32)
+    outs = [jax.tree.map(np.asarray, fn(data, jnp.asarray(Pp[i : i + CHUNK]), extra))
+            for i in range(0, len(Pp), CHUNK)]
+    return jax.tree.map(lambda *xs: np.concatenate(xs)[: len(P)], *outs)
 
 
 def hard_scorer(targets: Sequence[Target], names: Sequence[str], kernel_scale, quality: int,
@@ -98,25 +117,33 @@ def hard_scorer(targets: Sequence[Target], names: Sequence[str], kernel_scale, q
     intensity at the row's other parameters starts, and the scorer returns (errors, rows with
     that intensity); every row is still one op evaluation."""
     fn = _compiled_scorer(tuple(names), tuple(float(v) for v in kernel_scale), int(quality),
-                          check_loss(loss), bool(profile))
+                          check_loss(loss), "profile" if profile else "plain")
     data = list(targets)
     ii = list(names).index("intensity")
 
     def run(P: np.ndarray):
         P = np.asarray(P, np.float64).reshape(len(P), len(names))
-        pad = (-len(P)) % CHUNK
-        Pp = np.concatenate([P, np.repeat(P[-1:], pad, 0)]).astype(np.float32)
-        errs, inten = [], []
-        for i in range(0, len(Pp), CHUNK):
-            e, t = fn(data, jnp.asarray(Pp[i : i + CHUNK]))
-            errs.append(np.asarray(e))
-            inten.append(np.asarray(t))
-        errs = np.concatenate(errs)[: len(P)].astype(np.float64)
+        errs, inten = _chunked(fn, data, P, None)
         if not profile:
-            return errs
+            return errs.astype(np.float64)
         out = P.copy()
-        out[:, ii] = np.concatenate(inten)[: len(P)]
-        return errs, out
+        out[:, ii] = inten
+        return errs.astype(np.float64), out
+
+    return run
+
+
+def intensity_scorer(targets: Sequence[Target], names: Sequence[str], kernel_scale,
+                     quality: int, loss: str = "linear"):
+    """(N, k) rows and (M,) intensities -> (N, M) hard-mode errors of each row with its
+    intensity replaced by each of them: one op evaluation per row, whatever M."""
+    fn = _compiled_scorer(tuple(names), tuple(float(v) for v in kernel_scale), int(quality),
+                          check_loss(loss), "intensities")
+    data = list(targets)
+
+    def run(P: np.ndarray, intensities: np.ndarray) -> np.ndarray:
+        P = np.asarray(P, np.float64).reshape(len(P), len(names))
+        return _chunked(fn, data, P, jnp.asarray(intensities, jnp.float32)).astype(np.float64)
 
     return run
 
@@ -160,11 +187,14 @@ def grid_search(
     `loss`.
 
     Normal scale and accept angle get `normal_points` values each (10^5 hard evaluations per
-    pass would take minutes here); every other parameter gets `points`.
+    pass would take minutes here); every other parameter gets `points`. `evaluations` counts
+    the grid's points; each op evaluation scores all the intensities of its other parameters
+    at once (`intensity_scorer`), the same errors a call per point gives.
     """
     names = param_names(targets)
     counts = [normal_points if n in ("normal_scale", "accept_angle") else points for n in names]
-    score = hard_scorer(targets, names, kernel_scale, quality, loss)
+    score = intensity_scorer(targets, names, kernel_scale, quality, loss)
+    ii = names.index("intensity")
     lo = np.array([GRID_RANGES[n][0] for n in names])
     hi = np.array([GRID_RANGES[n][1] for n in names])
     t0 = time.perf_counter()
@@ -173,9 +203,14 @@ def grid_search(
     for _ in tqdm(range(passes + 1), desc="grid", disable=progress is False, leave=False):
         axes = [np.linspace(lo[i], hi[i], counts[i]) for i in range(len(names))]
         X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(names))
-        P = np.stack([_to_param(n, X[:, i]) for i, n in enumerate(names)], -1)
-        mses = score(P)
-        evals += len(P)
+        # the rows of the other parameters: the points whose intensity is the axis' first
+        others = X.reshape(*counts, len(names)).take(0, axis=ii).reshape(-1, len(names))
+        P = np.stack([_to_param(n, others[:, i]) for i, n in enumerate(names)], -1)
+        errs = score(P, _to_param("intensity", axes[ii]))  # (rows, intensities)
+        # back to X's order: the intensity axis in its place among the others
+        others_shape = [c for i, c in enumerate(counts) if i != ii]
+        mses = np.moveaxis(errs.reshape(*others_shape, counts[ii]), -1, ii).reshape(-1)
+        evals += len(X)
         j = int(np.nanargmin(mses))
         if mses[j] < best_mse:
             best_mse, best_x = float(mses[j]), X[j]
@@ -183,4 +218,3 @@ def grid_search(
         lo, hi = best_x - half, best_x + half
     params = {n: float(_to_param(n, best_x[i])) for i, n in enumerate(names)}
     return GridResult(params, best_mse, evals, time.perf_counter() - t0)
-

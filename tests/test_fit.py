@@ -14,7 +14,7 @@ jax = pytest.importorskip("jax")
 pytest.importorskip("optimistix")
 
 import hdao_diff.jax as hdj  # noqa: E402
-from fit.baseline import grid_search  # noqa: E402
+from fit.baseline import grid_search, hard_scorer, intensity_scorer  # noqa: E402
 from fit.hlsl import float_literal, hlsl_constants  # noqa: E402
 from fit.objective import Target, hard_mse, srgb  # noqa: E402
 from fit.solve import fit, kernel_scale_candidates  # noqa: E402
@@ -94,6 +94,30 @@ def test_fit_matches_the_grid_with_a_twentieth_of_its_evaluations():
     assert g.evaluations == 6 * 10**3
     assert res.mse_fitted <= 1.005 * g.mse, (res.mse_fitted, g.mse)
     assert res.evaluations <= 0.05 * g.evaluations
+
+
+@pytest.mark.parametrize("normals", [False, True])
+@pytest.mark.parametrize("loss", ["linear", "srgb"])
+def test_intensity_scorer_equals_a_call_per_intensity(normals, loss):
+    # the grid scores every intensity of a row from one op call at intensity 1; the errors are
+    # those of a call per intensity up to float32 rounding of AO = 1 - clip(i * S)
+    z = scenes.random_field(24, 24, seed=7)
+    kw = {"normals": scenes.normals_from_depth(z)} if normals else {}
+    truth = {**TRUE, **({"normal_scale": 0.2, "accept_angle": 0.9} if normals else {})}
+    t = [_target(z, truth, noise=0.02, **kw)]
+    names = list(truth)
+    radii = ("reject_radius", "accept_radius")
+    rows = np.array([[truth[n] * (f if n in radii else 1.0) for n in names]
+                     for f in (0.5, 1.0, 1.7)])
+    intensities = np.array([0.3, 1.0, 2.5, 6.0])
+    got = intensity_scorer(t, names, KS, 4, loss)(rows, intensities)
+    plain = hard_scorer(t, names, KS, 4, loss)
+    ii = names.index("intensity")
+    for m, inten in enumerate(intensities):
+        r = rows.copy()
+        r[:, ii] = inten
+        np.testing.assert_allclose(got[:, m], plain(r), rtol=1e-5, atol=1e-9)
+    assert np.ptp(got, axis=1).min() > 1e-4  # the intensities matter: not one value repeated
 
 
 def test_srgb_loss():
