@@ -17,6 +17,9 @@ __all__ = ["main"]
 
 
 def parser() -> argparse.ArgumentParser:
+    from hdao_diff import DEPTH_KINDS
+    from hdao_diff.shaders import FORMS, LANGUAGES, STAGES
+
     p = _OneLineParser(
         prog="hdao-shader",
         description=(
@@ -28,18 +31,18 @@ def parser() -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("params", metavar="PARAMS.json", help="a params.json written by hdao-fit")
-    p.add_argument("--lang", required=True, choices=("hlsl", "glsl", "wgsl"),
+    p.add_argument("--lang", required=True, choices=LANGUAGES,
                    help="shading language")
     p.add_argument("--out", metavar="FILE", default=None,
                    help="write the shader to FILE (atomically) instead of standard output")
-    p.add_argument("--form", choices=("baked", "uniform"), default="baked",
+    p.add_argument("--form", choices=FORMS, default="baked",
                    help="baked: the fitted constants as literals (undetermined parameters ship "
                    "their bound); uniform: every parameter in the uniform block "
                    "(default %(default)s)")
-    p.add_argument("--depth-kind", choices=("hardware", "reversed", "linear"), default=None,
-                   help="depth encoding the pass reads; hardware and reversed take the camera's "
-                   "near and far planes as uniforms (default: the one params.json's ground "
-                   "truth records, else linear camera Z)")
+    p.add_argument("--depth-kind", choices=DEPTH_KINDS, default=None,
+                   help="depth encoding the pass reads; every one but linear camera Z takes the "
+                   "camera's near and far planes as uniforms (default: the one params.json's "
+                   "ground truth records, else linear)")
     p.add_argument("--normals", action=argparse.BooleanOptionalAction, default=None,
                    help="read a camera-space normals texture (default: as fitted, i.e. when "
                    "params.json has normal_scale)")
@@ -47,7 +50,7 @@ def parser() -> argparse.ArgumentParser:
                    help="read a mask texture: 0 where HDAO must not apply")
     p.add_argument("--composite", action="store_true",
                    help="write colour * AO (reads a colour texture) instead of AO")
-    p.add_argument("--stage", choices=("fragment", "compute"), default=None,
+    p.add_argument("--stage", choices=STAGES, default=None,
                    help="GLSL only, one stage per file (default compute); HLSL and WGSL hold "
                    "every stage")
     p.add_argument("--validate", action="store_true",
