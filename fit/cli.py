@@ -379,6 +379,8 @@ def _channels(text: str) -> tuple[str, str, str]:
 
 
 def fit_parser() -> argparse.ArgumentParser:
+    from hdao_diff import DEPTH_KINDS
+
     from ._options import (
         DEFAULT_PIXELS,
         DEFAULT_RESOLUTION,
@@ -434,11 +436,12 @@ def fit_parser() -> argparse.ArgumentParser:
                    help="camera-space normals per view; channels N.X/N.Y/N.Z, else R/G/B")
     b.add_argument("--mask", action="append", metavar="M.exr",
                    help="per-view mask, channel mask: 1 where HDAO applies")
-    b.add_argument("--depth-kind", choices=("hardware", "reversed", "linear"), default="linear",
-                   help="depth encoding: hardware (0 near, 1 far), reversed (1 near, 0 far) or "
-                   "linear camera Z; the far-plane clear value is sky (default %(default)s)")
-    b.add_argument("--near", type=_length, help="near plane (hardware / reversed depth)")
-    b.add_argument("--far", type=_length, help="far plane (hardware / reversed depth)")
+    b.add_argument("--depth-kind", choices=DEPTH_KINDS, default="linear",
+                   help="depth encoding (see hdao_diff.torch.linearize_depth): linear camera Z, "
+                   "or one the camera planes decode (--near, --far); the far-plane clear value "
+                   "is sky (default %(default)s)")
+    b.add_argument("--near", type=_length, help="near plane (every depth kind but linear)")
+    b.add_argument("--far", type=_length, help="far plane (every depth kind but linear)")
     fov_lo, fov_hi = FOV_RANGE
     b.add_argument("--fov", type=_float_in(fov_lo, fov_hi, f"degrees in [{fov_lo:g}, {fov_hi:g}]"),
                    default=None,
