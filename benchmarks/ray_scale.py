@@ -23,6 +23,7 @@ of one CPU (a node with c CPUs runs c tasks at a time: divide by c).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import statistics
@@ -37,13 +38,13 @@ NODES = (1, 8, 64)
 
 
 def requests(n: int, resolution: int, spp: int):
-    from fit.cluster import RenderRequest
+    from fit.cluster import RenderKey
     from fit.scenes import get_scene
 
     scene = get_scene("crevices")
     # distinct renders: the scene's views in turn, a new seed each time round
-    return [RenderRequest(scene, k % len(scene.views), (resolution, resolution), spp, None,
-                          k // len(scene.views)) for k in range(n)]
+    return [RenderKey(scene, k % len(scene.views), (resolution, resolution), spp, None,
+                      k // len(scene.views)) for k in range(n)]
 
 
 def per_view_seconds(reqs) -> list[float]:
@@ -55,12 +56,11 @@ def per_view_seconds(reqs) -> list[float]:
     import drjit as dr
 
     dr.set_thread_count(1)
-    r = reqs[0]
-    render(r.scene, r.view, r.resolution, 2, None, 0, progress=False)
+    render(dataclasses.replace(reqs[0], spp=2, seed=0), progress=False)
     out = []
     for r in reqs:
         t0 = time.perf_counter()
-        render(r.scene, r.view, r.resolution, r.spp, r.radius, r.seed, progress=False)
+        render(r, progress=False)
         out.append(time.perf_counter() - t0)
     return out
 

@@ -18,6 +18,7 @@ import hashlib
 import io
 import os
 import tempfile
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -35,6 +36,7 @@ __all__ = [
     "RENDERER_VERSION",
     "SIDECAR_INPUTS",
     "SPARSE_KEYS",
+    "RenderKey",
     "cache_paths",
     "encode_exr",
     "load_cached",
@@ -77,26 +79,43 @@ AO_CHANNELS = ("AO", "AO.var")
 SPARSE_KEYS = ("gbuffer_sha256", "ao_sha256", "ao_pixels")
 
 
-def sidecar_inputs(
-    scene: Scene,
-    view: int,
-    resolution: Any,
-    spp: int,
-    seed: int,
-    radius: float | None,
-) -> dict[str, Any]:
-    """The sidecar keys that identify a render (:data:`SIDECAR_INPUTS`), JSON-ready."""
-    width, height = parse_resolution(resolution)
-    v = scene.check_view(view)
+@dataclass(frozen=True)
+class RenderKey:
+    """The inputs that identify one view's render (and its cache entry).
+
+    ``scene``: a :class:`fit.scenes.Scene`; ``view``: its view index; ``resolution``: ``(W, H)``,
+    an int (square) or ``"WxH"``; ``spp``: AO rays per pixel; ``radius``: the world-space AO
+    radius (``None``: the scene's default); ``seed``: the AO rays' random stream. Checked where
+    it is used (:func:`sidecar_inputs`, the renderer), not here.
+    """
+
+    scene: Scene
+    view: int = 0
+    resolution: Any = (256, 256)
+    spp: int = 256
+    radius: float | None = None
+    seed: int = 0
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(W, H)`` of ``resolution`` (``ValueError`` when it is not a resolution)."""
+        return parse_resolution(self.resolution)
+
+
+def sidecar_inputs(key: RenderKey) -> dict[str, Any]:
+    """The sidecar keys that identify ``key``'s render (:data:`SIDECAR_INPUTS`), JSON-ready."""
+    width, height = key.size
+    scene = key.scene
+    v = scene.check_view(key.view)
     mi = _mitsuba.mitsuba()
     return {
         "scene": scene.name,
-        "scene_hash": scene_hash(scene, view),
-        "view": int(view),
+        "scene_hash": scene_hash(scene, key.view),
+        "view": int(key.view),
         "resolution": [width, height],
-        "spp": check_int("spp", spp, 1),
-        "seed": check_int("seed", seed, 0),
-        "radius": check_radius(scene, radius),
+        "spp": check_int("spp", key.spp, 1),
+        "seed": check_int("seed", key.seed, 0),
+        "radius": check_radius(scene, key.radius),
         "near": float(v.near),
         "far": float(v.far),
         "effects": scene.effects,
@@ -120,23 +139,26 @@ def _sha256_file(path: str) -> str:
     return h.hexdigest()
 
 
-def load_cached(
-    scene: Scene,
-    view: int,
-    resolution: Any,
-    spp: int,
-    radius: float | None,
-    seed: int,
-    cache_dir: str | os.PathLike[str],
-) -> GBuffer | None:
-    """The cached render when its sidecar matches every input and the EXR is intact, else None."""
-    exr_path, json_path = cache_paths(scene, view, cache_dir)
+def _matching_sidecar(key: RenderKey, json_path: str,
+                      files: tuple[str, ...]) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """(sidecar, expected inputs) when the sidecar exists, every file in ``files`` does and the
+    sidecar names every one of ``key``'s inputs; else None."""
     side = read_json(json_path)
-    if side is None or not os.path.isfile(exr_path):
+    if side is None or not all(os.path.isfile(f) for f in files):
         return None
-    expected = sidecar_inputs(scene, view, resolution, spp, seed, radius)
+    expected = sidecar_inputs(key)
     if any(side.get(k) != expected[k] for k in SIDECAR_INPUTS):
         return None
+    return side, expected
+
+
+def load_cached(key: RenderKey, cache_dir: str | os.PathLike[str]) -> GBuffer | None:
+    """The cached render when its sidecar matches every input and the EXR is intact, else None."""
+    exr_path, json_path = cache_paths(key.scene, key.view, cache_dir)
+    found = _matching_sidecar(key, json_path, (exr_path,))
+    if found is None:
+        return None
+    side, expected = found
     if side.get("exr_sha256") != _sha256_file(exr_path):
         return None  # an EXR that is not the one this sidecar was written with
     try:
@@ -144,7 +166,7 @@ def load_cached(
     except EXRError:
         return None
     width, height = expected["resolution"]
-    if set(channels) != expected_channels(scene) or channels["Z"].shape != (height, width):
+    if set(channels) != expected_channels(key.scene) or channels["Z"].shape != (height, width):
         return None
     return GBuffer.from_channels(channels, side)
 
@@ -266,25 +288,15 @@ def _read_npz(path: str, n_pix: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return pixels, ao, var
 
 
-def load_sparse(
-    scene: Scene,
-    view: int,
-    resolution: Any,
-    spp: int,
-    radius: float | None,
-    seed: int,
-    cache_dir: str | os.PathLike[str],
-) -> GBuffer | None:
+def load_sparse(key: RenderKey, cache_dir: str | os.PathLike[str]) -> GBuffer | None:
     """The sparse store as a :class:`GBuffer` (AO and AO.var NaN at the valid pixels not
     traced) when its sidecar matches every input and both files are the ones it names, else
     None."""
-    exr_path, npz_path, json_path = sparse_paths(scene, view, cache_dir)
-    side = read_json(json_path)
-    if side is None or not (os.path.isfile(exr_path) and os.path.isfile(npz_path)):
+    exr_path, npz_path, json_path = sparse_paths(key.scene, key.view, cache_dir)
+    found = _matching_sidecar(key, json_path, (exr_path, npz_path))
+    if found is None:
         return None
-    expected = sidecar_inputs(scene, view, resolution, spp, seed, radius)
-    if any(side.get(k) != expected[k] for k in SIDECAR_INPUTS):
-        return None
+    side, expected = found
     if (side.get("gbuffer_sha256") != _sha256_file(exr_path)
             or side.get("ao_sha256") != _sha256_file(npz_path)):
         return None
@@ -293,7 +305,7 @@ def load_sparse(
     except EXRError:
         return None
     width, height = expected["resolution"]
-    if (set(channels) != expected_channels(scene) - set(AO_CHANNELS)
+    if (set(channels) != expected_channels(key.scene) - set(AO_CHANNELS)
             or channels["Z"].shape != (height, width)):
         return None
     got = _read_npz(npz_path, width * height)

@@ -27,7 +27,7 @@ from hdao_diff._errors import DTypeError, ParameterError, ShapeError
 from hdao_diff.pattern import MSAA_POSITIONS
 
 from . import _mitsuba
-from ._cache import sidecar_inputs
+from ._cache import RenderKey, sidecar_inputs
 from ._gbuffer import GBuffer
 from ._render_args import check_int, check_radius, parse_resolution
 from ._sampling import cosine_directions, pixel_positions, stream, uniforms, unit
@@ -35,7 +35,7 @@ from ._tracer import Tracer, mitsuba_scenes, sensor
 from .pixel_sample import PixelSample
 from .scenes import Scene, SceneError
 
-__all__ = ["RAY_CHUNK", "check_pixels", "render", "trace_ao"]
+__all__ = ["RAY_CHUNK", "RenderKey", "check_pixels", "render", "trace_ao"]
 
 #: Rays per traced batch (bounds memory: about 100 bytes per ray in flight).
 RAY_CHUNK = 1 << 21
@@ -191,23 +191,23 @@ class _Setup:
     def split(self) -> bool:
         return self.scenes[0] is not self.scenes[1]
 
-    def desc(self, scene: Scene, view: int) -> str:
+    def desc(self, key: RenderKey) -> str:
         width, height = self.size
-        return f"{scene.name} view {view} {width}x{height} {self.spp} spp"
+        return f"{key.scene.name} view {key.view} {width}x{height} {self.spp} spp"
 
-    def meta(self, scene: Scene, view: int, t0: float) -> dict[str, Any]:
-        meta = sidecar_inputs(scene, view, self.size, self.spp, self.seed, self.radius)
+    def meta(self, key: RenderKey, t0: float) -> dict[str, Any]:
+        meta = sidecar_inputs(key)
         meta["render_seconds"] = round(time.perf_counter() - t0, 3)
-        meta["camera"] = scene.check_view(view).as_dict()
+        meta["camera"] = key.scene.check_view(key.view).as_dict()
         return meta
 
 
-def _setup(scene: Scene, view: int, resolution: Any, spp: int, radius: float | None,
-           seed: int) -> _Setup:
-    width, height = parse_resolution(resolution)
-    spp = check_int("spp", spp, 1)
-    seed = check_int("seed", seed, 0)
-    r = check_radius(scene, radius)
+def _setup(key: RenderKey) -> _Setup:
+    scene, view = key.scene, key.view
+    width, height = parse_resolution(key.resolution)
+    spp = check_int("spp", key.spp, 1)
+    seed = check_int("seed", key.seed, 0)
+    r = check_radius(scene, key.radius)
     scene.check_view(view)
     mi = _mitsuba.mitsuba()
     ao_scene, depth_scene = mitsuba_scenes(mi, scene)
@@ -254,24 +254,13 @@ def check_pixels(pixels: Any, size: tuple[int, int]) -> np.ndarray:
     return a
 
 
-def render(
-    scene: Scene,
-    view: int = 0,
-    resolution: Any = (256, 256),
-    spp: int = 256,
-    radius: float | None = None,
-    seed: int = 0,
-    *,
-    progress: bool | None = None,
-    pixels: Any = None,
-) -> GBuffer:
+def render(key: RenderKey, *, progress: bool | None = None, pixels: Any = None) -> GBuffer:
     """Render one view's G-buffer and ground-truth AO (always renders; see
     :func:`fit.groundtruth.render_cached`).
 
-    ``resolution`` is ``(W, H)``, an int (square) or ``"WxH"``; ``radius`` the world-space AO
-    radius (the scene's default when ``None``); ``seed`` selects the random stream; ``progress``
-    shows a tqdm bar over ray chunks (``None``: only on a terminal). Returns a :class:`GBuffer`
-    whose ``meta`` is the sidecar (with ``render_seconds``).
+    ``key``: the scene, view, resolution, spp, AO radius and seed (:class:`RenderKey`);
+    ``progress`` shows a tqdm bar over ray chunks (``None``: only on a terminal). Returns a
+    :class:`GBuffer` whose ``meta`` is the sidecar (with ``render_seconds``).
 
     ``pixels`` (flat indices or a ``PixelSample``, see :func:`check_pixels`): trace AO rays only
     there. The G-buffer stays whole; AO and AO.var equal a full render's at the valid pixels
@@ -279,21 +268,21 @@ def render(
     counts the pixels traced.
     """
     t0 = time.perf_counter()
-    su = _setup(scene, view, resolution, spp, radius, seed)
+    su = _setup(key)
     width, height = su.size
     n_pix = width * height
     want = None if pixels is None else check_pixels(pixels, su.size)
-    f = _PixelBuffers.empty(scene, np.arange(n_pix), len(su.msaa_pos))
+    f = _PixelBuffers.empty(key.scene, np.arange(n_pix), len(su.msaa_pos))
     n_prim = math.ceil(n_pix / _primary_chunk(su.split))
     spp_pixels = max(1, RAY_CHUNK // su.spp)
     n_ao = math.ceil((n_pix if want is None else len(want)) / spp_pixels)
     with _progress(n_prim * (1 + len(su.msaa_pos)) + n_ao, progress,
-                   su.desc(scene, view)) as step:
+                   su.desc(key)) as step:
         _primary_pass(su.tracer, _Camera(su.sensor), f, su.scenes, su.masked_index, su.size,
                       su.msaa_pos, step)
         todo = np.flatnonzero(f.valid) if want is None else want[f.valid[want]]
         step(max(0, n_ao - math.ceil(len(todo) / spp_pixels)))  # sky: nothing to trace
-        _ao_pass(su.tracer, su.scenes[0], f, su.spp, su.radius, stream(su.seed, int(view)),
+        _ao_pass(su.tracer, su.scenes[0], f, su.spp, su.radius, stream(su.seed, int(key.view)),
                  spp_pixels, step, todo)
     if want is not None:
         untraced = f.valid.copy()
@@ -302,7 +291,7 @@ def render(
         f.ao_var[untraced] = np.nan
 
     shape = (height, width)
-    meta = su.meta(scene, view, t0)
+    meta = su.meta(key, t0)
     if want is not None:
         meta["ao_traced"] = len(todo)
     return GBuffer(
@@ -318,32 +307,25 @@ def render(
 
 
 def trace_ao(
-    scene: Scene,
-    view: int,
-    resolution: Any,
-    spp: int,
-    radius: float | None,
-    seed: int,
-    pixels: Any,
-    *,
-    progress: bool | None = None,
+    key: RenderKey, pixels: Any, *, progress: bool | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """AO at ``pixels`` alone: camera rays and AO rays there, no G-buffer (no MSAA passes).
+    """AO of ``key``'s render at ``pixels`` alone: camera rays and AO rays there, no G-buffer
+    (no MSAA passes).
 
     Returns ``(pixels, ao, ao_var)``: the sorted unique indices (:func:`check_pixels`) and,
     per index, a full render's AO and AO.var there, exactly (sky: 1 and 0).
     """
-    su = _setup(scene, view, resolution, spp, radius, seed)
+    su = _setup(key)
     want = check_pixels(pixels, su.size)
-    f = _PixelBuffers.empty(scene, want, 0)
+    f = _PixelBuffers.empty(key.scene, want, 0)
     spp_pixels = max(1, RAY_CHUNK // su.spp)
     n_ao = math.ceil(len(want) / spp_pixels)
     with _progress(math.ceil(len(want) / _primary_chunk(su.split)) + n_ao, progress,
-                   su.desc(scene, view)) as step:
+                   su.desc(key)) as step:
         _primary_pass(su.tracer, _Camera(su.sensor), f, su.scenes, su.masked_index, su.size,
                       (), step)
         todo = np.flatnonzero(f.valid)
         step(max(0, n_ao - math.ceil(len(todo) / spp_pixels)))
-        _ao_pass(su.tracer, su.scenes[0], f, su.spp, su.radius, stream(su.seed, int(view)),
+        _ao_pass(su.tracer, su.scenes[0], f, su.spp, su.radius, stream(su.seed, int(key.view)),
                  spp_pixels, step, todo)
     return want, f.ao, f.ao_var

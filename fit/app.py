@@ -89,29 +89,29 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
                    engine: Any = None, pixels: int | None = None,
                    pixel_seed: int = 0) -> list[ViewGroup]:
     """One problem per scene; every (scene, view) render is one task under Ray. With a pixel
-    budget `pixels` (and no `engine`), each view's G-buffer is rendered whole and its AO traced
-    only at the sample the fit will use (`sample_pixels` of its counted pixels, `pixel_seed`),
-    through the cache's sparse store; under Ray the views are rendered whole."""
-    from .cluster import RenderRequest, render_views, run_record
+    budget `pixels`, each view's G-buffer is rendered whole and its AO traced only at the
+    sample the fit will use (`sample_pixels` of its counted pixels, `pixel_seed`), through the
+    cache's sparse store, here or task by task on Ray (`fit.cluster.render_samples`)."""
+    from .cluster import RenderKey, render_samples, render_views, run_record
     from .scenes import get_scene
 
     scenes = [get_scene(n, views=views) for n in names]
-    requests = [RenderRequest(sc, v, resolution, spp, radius, seed)
-                for sc in scenes for v in range(len(sc.views))]
-    sampled = pixels is not None and engine is None
-    gbs = iter(render_views(requests, cache, engine=engine, progress=progress)
-               if not sampled else [])
+    keys = [RenderKey(sc, v, resolution, spp, radius, seed)
+            for sc in scenes for v in range(len(sc.views))]
+    if pixels is None:
+        renders = ((gb, None) for gb in render_views(keys, cache, engine=engine,
+                                                     progress=progress))
+    else:
+        renders = iter(render_samples(keys, cache, budget=pixels, sample_seed=pixel_seed,
+                                      drawable=_counted, engine=engine, progress=progress))
     problems = []
     for scene in scenes:
         effects = scene_effects(scene)
         p = ViewGroup(scene.name, [scene.name], [], [])
         for v in range(len(scene.views)):
-            if sampled:
-                gb, sample = _render_sampled(scene, v, resolution, spp, radius, seed, cache,
-                                             effects, pixels, pixel_seed, progress)
+            gb, sample = next(renders)
+            if sample is not None:
                 p.samples.append(sample)
-            else:
-                gb = next(gbs)
             t = target_from_gbuffer(gb, effects, scene.stem(v), weighting=weighting)
             p.targets.append(t)
             p.view_names.append(scene.stem(v))
@@ -124,23 +124,10 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
     return problems
 
 
-def _render_sampled(scene, view, resolution, spp, radius, seed, cache, effects, budget,
-                    pixel_seed, progress):
-    """(G-buffer, sample): the whole G-buffer, the sample of its counted pixels, AO traced
-    there (a cached full render or sparse store serves what it holds)."""
-    from . import _signals
-    from .groundtruth import render_cached
-
-    _signals.stage("render")
-    kw = dict(cache_dir=cache, progress=progress)
-    base = render_cached(scene, view, resolution, spp, radius, seed,
-                         pixels=np.array([], np.int64), **kw)
-    drawable = counted_pixels(target_from_gbuffer(base, effects, scene.stem(view),
-                                                  weighting="uniform"))
-    sample = sample_pixels(drawable, budget, pixel_seed)
-    gb = render_cached(scene, view, resolution, spp, radius, seed, pixels=sample.pixels, **kw)
-    gb.meta["cached"] = bool(base.meta.get("cached") and gb.meta.get("cached"))
-    return gb, sample
+def _counted(key: Any, gb: Any) -> np.ndarray:
+    """The pixels a view's fit counts (`counted_pixels`): what its pixel budget draws from."""
+    target = target_from_gbuffer(gb, scene_effects(key.scene), key.scene.stem(key.view))
+    return counted_pixels(target)
 
 
 def merge(problems: Sequence[ViewGroup]) -> ViewGroup:
@@ -176,8 +163,8 @@ def run_fit(
     """Fit the scenes' views: one shared set (default) or one set per scene (`per_scene`).
     `ray` (`local`, `auto`, `HOST:PORT`, `ray://HOST:PORT`; `fit.cluster`) runs each render,
     and with `per_scene` each fit group, as a Ray task; the shared fit stays here. `pixels`:
-    a per-view pixel budget (None: every pixel), whose sample alone gets ground-truth AO when
-    rendering here (`scene_problems`). Other keywords go to `fit_problems`. Returns the
+    a per-view pixel budget (None: every pixel), whose sample alone gets ground-truth AO, here
+    or on Ray (`scene_problems`). Other keywords go to `fit_problems`. Returns the
     params.json contents."""
     from ._render_args import parse_resolution
     from .cluster import connect

@@ -293,25 +293,22 @@ def _render(args: argparse.Namespace) -> None:
     scene = get_scene(args.scene, views=args.views)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise ValueError(f"--out {args.out} exists and is not a directory")
-    from .cluster import RenderRequest, connect, render_views, run_record
+    from .cluster import RenderKey, connect, render_samples, render_views, run_record
 
     t0 = time.perf_counter()
-    requests = [RenderRequest(scene, v, resolution, args.spp, args.radius, args.seed)
-                for v in range(len(scene.views))]
+    keys = [RenderKey(scene, v, resolution, args.spp, args.radius, args.seed)
+            for v in range(len(scene.views))]
     samples = None
-    if args.pixels is not None:
-        if args.ray:
-            raise ValueError("--pixels renders in this process; drop --ray")
-        pairs = [groundtruth.render_sample(r.scene, r.view, r.resolution, r.spp, r.radius, r.seed,
-                                           args.out, budget=args.pixels,
-                                           sample_seed=args.pixel_seed, force=args.force,
-                                           progress=not args.no_progress)
-                 for r in requests]
-        gbs, samples = [g for g, _ in pairs], [s.record() for _, s in pairs]
-    else:
-        with connect(args.ray) as engine:
-            gbs = render_views(requests, args.out, engine=engine, force=args.force,
-                               progress=False if args.no_progress else True)
+    progress = False if args.no_progress else True
+    with connect(args.ray) as engine:
+        if args.pixels is None:
+            gbs = render_views(keys, args.out, engine=engine, force=args.force,
+                               progress=progress)
+        else:
+            pairs = render_samples(keys, args.out, budget=args.pixels,
+                                   sample_seed=args.pixel_seed, engine=engine, force=args.force,
+                                   progress=progress)
+            gbs, samples = [g for g, _ in pairs], [s.record() for _, s in pairs]
     _signals.stage("report")
     import numpy as np
 

@@ -11,9 +11,13 @@ minutes).
 The cache stays in the driver: a render task returns the EXR bytes and the sidecar, and the
 driver writes them crash-safely (``fit._cache.store``) as each task finishes, so a task retried
 after a fault never leaves a partial file and a rerun after an interrupted driver reuses every
-render that had finished. Workers trace with the driver's Mitsuba variant or fail naming their
-node; each task caps Dr.Jit's and XLA's threads to the CPUs Ray gave it. Ctrl-C cancels the
-tasks in flight. See ``docs/cluster.md`` for the cluster set-up (runtime_env or shared image).
+render that had finished. A pixel budget (:func:`render_samples`) runs the in-process round in
+two waves of tasks: the G-buffers (no AO), which the driver stores as sparse stores and draws
+each view's sample from, then AO at each sample's pixels that the cache lacks, which the driver
+adds to the stores (``fit._cache.store_sparse``), as ``fit.groundtruth.render_sample`` does.
+Workers trace with the driver's Mitsuba variant or fail naming their node; each task caps
+Dr.Jit's and XLA's threads to the CPUs Ray gave it. Ctrl-C cancels the tasks in flight. See
+``docs/cluster.md`` for the cluster set-up (runtime_env or shared image).
 """
 
 from __future__ import annotations
@@ -23,17 +27,21 @@ import os
 import socket
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from . import _signals
+from ._cache import RenderKey
 
 __all__ = [
     "ClusterError",
     "Engine",
+    "RenderKey",
     "RenderRequest",
     "connect",
     "parse_address",
+    "render_samples",
     "render_views",
 ]
 
@@ -208,25 +216,18 @@ def connect(address: str | None) -> Iterator[Engine | None]:
 
 
 # ------------------------------------------------------------------------------- renders
-@dataclass(frozen=True)
-class RenderRequest:
-    """One (scene, view) render: the inputs of :func:`fit.groundtruth.render`."""
+#: One (scene, view) render request: the inputs of :func:`fit.groundtruth.render`.
+RenderRequest = RenderKey
 
-    scene: Any
-    view: int
-    resolution: Any
-    spp: int
-    radius: float | None
-    seed: int
+_NO_PIXELS = np.array([], np.int64)
 
 
-def _render_task(req: RenderRequest, variant: str) -> tuple[bytes, dict[str, Any]]:
-    """A worker's render: (EXR bytes, sidecar) with the node it ran on; the driver stores it."""
+def _worker(variant: str) -> str:
+    """This worker's node id, once its Mitsuba variant is the driver's and Dr.Jit's threads are
+    capped to the CPUs Ray gave the task."""
     import ray
 
     from . import _mitsuba
-    from ._cache import encode_exr
-    from ._render import render
 
     node = ray.get_runtime_context().get_node_id()
     have = _mitsuba.variant()  # before drjit loads: it picks the libLLVM
@@ -238,10 +239,42 @@ def _render_task(req: RenderRequest, variant: str) -> tuple[bytes, dict[str, Any
     import drjit as dr
 
     dr.set_thread_count(_assigned_cpus())
-    gb = render(req.scene, req.view, req.resolution, req.spp, req.radius, req.seed,
-                progress=False)
+    return node
+
+
+def _render_task(key: RenderKey, variant: str) -> tuple[bytes, dict[str, Any]]:
+    """A worker's full render: (EXR bytes, sidecar) with the node it ran on; the driver stores
+    it."""
+    from ._cache import encode_exr
+    from ._render import render
+
+    node = _worker(variant)
+    gb = render(key, progress=False)
     gb.meta["node"] = node
     return encode_exr(gb), gb.meta
+
+
+def _gbuffer_task(key: RenderKey, variant: str) -> Any:
+    """A worker's G-buffer without AO (AO NaN at every valid pixel), with the node it ran on;
+    the driver keeps it as the view's sparse store."""
+    from ._render import render
+
+    node = _worker(variant)
+    gb = render(key, progress=False, pixels=_NO_PIXELS)
+    gb.meta["node"] = node
+    return gb
+
+
+def _trace_task(key: RenderKey, variant: str, pixels: np.ndarray) -> tuple[Any, str, float]:
+    """A worker's AO at ``pixels`` (``fit._render.trace_ao``'s triple), its node and seconds."""
+    import time
+
+    from ._render import trace_ao
+
+    node = _worker(variant)
+    t0 = time.perf_counter()
+    traced = trace_ao(key, pixels, progress=False)
+    return traced, node, round(time.perf_counter() - t0, 3)
 
 
 def run_record(meta: dict[str, Any]) -> dict[str, Any]:
@@ -254,8 +287,25 @@ def run_record(meta: dict[str, Any]) -> dict[str, Any]:
     return record
 
 
+def _dirs(cache_dir: Any, n: int) -> list[Any]:
+    """``cache_dir`` (one folder, or one per request) as one folder per request."""
+    return [cache_dir] * n if isinstance(cache_dir, (str, os.PathLike)) else list(cache_dir)
+
+
+def _results(engine: Engine, fn: Callable[..., Any], todo: Sequence[int],
+             calls: Sequence[tuple[Any, ...]], desc: str,
+             progress: bool | None) -> Iterator[tuple[int, Any]]:
+    """``(todo[k], result)`` of each call's task as it finishes (the tasks still in flight are
+    cancelled when this is closed or fails)."""
+    tasks = engine.run(fn, calls, desc=desc, progress=progress)
+    with contextlib.closing(tasks):
+        for k, result in tasks:
+            yield todo[k], result
+            _signals.stage("ray-result")
+
+
 def render_views(
-    requests: Sequence[RenderRequest],
+    requests: Sequence[RenderKey],
     cache_dir: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
     *,
     engine: Engine | None = None,
@@ -270,13 +320,11 @@ def render_views(
     from ._gbuffer import GBuffer
     from .exr import read_exr
 
-    dirs = ([cache_dir] * len(requests) if isinstance(cache_dir, (str, os.PathLike))
-            else list(cache_dir))
+    dirs = _dirs(cache_dir, len(requests))
     out: list[Any] = [None] * len(requests)
     todo = []
     for i, (r, d) in enumerate(zip(requests, dirs, strict=True)):
-        hit = None if force else groundtruth.load_cached(r.scene, r.view, r.resolution, r.spp,
-                                                         r.radius, r.seed, d)
+        hit = None if force else groundtruth.load_cached(r, d)
         if hit is not None:
             hit.meta["cached"] = True
             out[i] = hit
@@ -287,21 +335,67 @@ def render_views(
     if engine is None:
         _signals.stage("render")
         for i in todo:
-            r, d = requests[i], dirs[i]
-            out[i] = groundtruth.render_cached(r.scene, r.view, r.resolution, r.spp, r.radius,
-                                               r.seed, d, force=True, progress=progress)
+            out[i] = groundtruth.render_cached(requests[i], dirs[i], force=True,
+                                               progress=progress)
         return out
     variant = _mitsuba.variant()
-    tasks = engine.run(_render_task, [(requests[i], variant) for i in todo],
-                       desc="ground truth (Ray)", progress=progress)
-    with contextlib.closing(tasks):
-        for k, (exr, meta) in tasks:
-            r, d = requests[todo[k]], dirs[todo[k]]
-            side = groundtruth.store(exr, meta, r.scene, r.view, d)
-            exr_path, _ = groundtruth.cache_paths(r.scene, r.view, d)
-            out[todo[k]] = GBuffer.from_channels(read_exr(exr_path), {**side, "cached": False})
-            _signals.stage("ray-result")
+    for i, (exr, meta) in _results(engine, _render_task, todo,
+                                   [(requests[i], variant) for i in todo],
+                                   "ground truth (Ray)", progress):
+        r, d = requests[i], dirs[i]
+        side = groundtruth.store(exr, meta, r.scene, r.view, d)
+        exr_path, _ = groundtruth.cache_paths(r.scene, r.view, d)
+        out[i] = GBuffer.from_channels(read_exr(exr_path), {**side, "cached": False})
     return out
+
+
+def render_samples(
+    requests: Sequence[RenderKey],
+    cache_dir: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    *,
+    budget: int | None,
+    sample_seed: int = 0,
+    drawable: Any = None,
+    engine: Engine | None = None,
+    force: bool = False,
+    progress: bool | None = None,
+) -> list[tuple[Any, Any]]:
+    """Every request under a pixel budget through the cache, in order:
+    ``fit.groundtruth.render_sample`` of each (``budget``, ``sample_seed``, ``drawable``), here
+    (``engine=None``) or with its renders as Ray tasks: one per view whose G-buffer the cache
+    lacks, then one per view whose sample has pixels without AO (those pixels alone). The
+    driver stores each result as it finishes, so the caches, samples and AO are the ones the
+    in-process round gives. Returns ``(G-buffer, sample)`` per request; each ``meta`` has
+    ``cached``, ``node`` and ``ao_traced``."""
+    from . import _mitsuba, groundtruth
+
+    dirs = _dirs(cache_dir, len(requests))
+    pairs = list(zip(requests, dirs, strict=True))
+    if engine is None:
+        _signals.stage("render")
+        return [groundtruth.render_sample(r, d, budget=budget, sample_seed=sample_seed,
+                                          drawable=drawable, force=force, progress=progress)
+                for r, d in pairs]
+    variant = _mitsuba.variant()
+    gbs = [None if force else groundtruth.load_render(r, d) for r, d in pairs]
+    rendered = [i for i, gb in enumerate(gbs) if gb is None]
+    for i, gb in _results(engine, _gbuffer_task, rendered,
+                          [(requests[i], variant) for i in rendered], "G-buffers (Ray)",
+                          progress):
+        gbs[i] = groundtruth.keep_traced(gb, requests[i], dirs[i], fresh=True)
+    samples = [groundtruth.draw_sample(r, gb, budget, sample_seed, drawable=drawable)
+               for (r, _), gb in zip(pairs, gbs, strict=True)]
+    missing = [groundtruth.missing_ao(gb, s) for gb, s in zip(gbs, samples, strict=True)]
+    todo = [i for i, m in enumerate(missing) if len(m)]
+    for i, (traced, node, seconds) in _results(engine, _trace_task, todo,
+                                               [(requests[i], variant, missing[i])
+                                                for i in todo], "AO at samples (Ray)",
+                                               progress):
+        gb = gbs[i]
+        before = gb.meta["render_seconds"] if i in rendered else 0.0
+        gb.meta.update(node=node, render_seconds=round(before + seconds, 3))
+        groundtruth.keep_traced(gb, requests[i], dirs[i], fresh=False, traced=traced)
+    return list(zip(gbs, samples, strict=True))
 
 
 # ----------------------------------------------------------------------------------- fits

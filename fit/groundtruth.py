@@ -17,17 +17,23 @@ This module is the public face of the renderer: :func:`render` (always renders, 
 ``fit._render``) and :func:`render_cached` (reuses an EXR whose sidecar matches every input;
 the cache is ``fit._cache``). Renders across machines go through ``fit.cluster``.
 
-A pixel budget (``fit.pixel_sample``): ``render_cached(..., pixels=sample)`` traces AO rays only
+Every function takes the render's inputs as one :class:`RenderKey` (scene, view, resolution,
+spp, AO radius, seed), e.g. ``render_cached(RenderKey(scene, 0, (320, 240), spp=64), "out")``.
+
+A pixel budget (``fit.pixel_sample``): ``render_cached(key, pixels=sample)`` traces AO rays only
 at the sample's pixels (the G-buffer stays whole) and keeps them in a sparse store, which a
 later, larger sample grows by its missing pixels alone; the rays depend only on their pixel, so
 the AO there equals a full render's exactly. :func:`render_sample` does the whole round for a
 budget: the G-buffer, the sample of its valid, unmasked pixels (:func:`sample_view`), the AO.
+Its steps (:func:`load_render`, :func:`draw_sample`, :func:`missing_ao`, :func:`keep_traced`)
+are what ``fit.cluster.render_samples`` runs with the tracing on Ray workers.
 """
 
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -36,6 +42,7 @@ from ._cache import (
     RENDERER_VERSION,
     SIDECAR_INPUTS,
     SPARSE_KEYS,
+    RenderKey,
     cache_paths,
     encode_exr,
     load_cached,
@@ -51,7 +58,6 @@ from ._gbuffer import GBuffer, expected_channels
 from ._render import RAY_CHUNK, check_pixels, render, trace_ao
 from ._render_args import parse_resolution
 from .pixel_sample import DEFAULT_SEGMENT, PixelSample, sample_pixels
-from .scenes import Scene
 
 __all__ = [
     "LOCAL_NODE",
@@ -59,10 +65,15 @@ __all__ = [
     "RENDERER_VERSION",
     "SIDECAR_INPUTS",
     "GBuffer",
+    "RenderKey",
     "cache_paths",
+    "draw_sample",
     "encode_exr",
     "expected_channels",
+    "keep_traced",
     "load_cached",
+    "load_render",
+    "missing_ao",
     "parse_resolution",
     "render",
     "render_cached",
@@ -77,21 +88,73 @@ __all__ = [
 #: The ``node`` a render made in this process records (a Ray worker records its node id).
 LOCAL_NODE = "local"
 
+#: ``drawable(key, gbuffer)``: the (H, W) bool mask of the pixels a sample may draw.
+Drawable = Callable[[RenderKey, GBuffer], np.ndarray]
+
+
+def load_render(key: RenderKey, cache_dir: str | os.PathLike[str]) -> GBuffer | None:
+    """What the cache holds of ``key``'s render: the full render, else the sparse store (AO
+    NaN at the valid pixels it lacks), else None; ``meta["cached"]`` is True and
+    ``meta["ao_traced"]`` 0."""
+    gb = load_cached(key, cache_dir)
+    if gb is None:
+        gb = load_sparse(key, cache_dir)
+    if gb is not None:
+        gb.meta.update(cached=True, ao_traced=0)
+    return gb
+
+
+def missing_ao(gbuffer: GBuffer, pixels: Any = None) -> np.ndarray:
+    """The flat indices among ``pixels`` (``None``: every pixel; see
+    ``fit._render.check_pixels``) that are valid in ``gbuffer`` and have no AO yet (NaN)."""
+    height, width = gbuffer.shape
+    valid = gbuffer.valid.reshape(-1) > 0
+    want = np.flatnonzero(valid) if pixels is None else check_pixels(pixels, (width, height))
+    return want[valid[want] & np.isnan(gbuffer.ao.reshape(-1)[want])]
+
+
+def keep_traced(
+    gbuffer: GBuffer,
+    key: RenderKey,
+    cache_dir: str | os.PathLike[str],
+    *,
+    fresh: bool,
+    traced: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> GBuffer:
+    """Store ``key``'s render whose AO is known at some pixels, and return it.
+
+    ``fresh``: the G-buffer was just rendered (its ``meta["ao_traced"]`` counts the pixels it
+    traced), not loaded; ``traced``: ``fit._render.trace_ao``'s ``(pixels, ao, ao_var)``, filled
+    in first. Once AO covers every valid pixel the render becomes the full one
+    (:func:`write_cached`; the sparse store is removed); otherwise the sparse store is written
+    when anything is new. Sets ``meta["ao_traced"]`` (pixels traced for this call) and
+    ``meta["cached"]`` (nothing rendered or traced)."""
+    count = int(gbuffer.meta.get("ao_traced", 0)) if fresh else 0
+    if traced is not None:
+        pixels, ao, ao_var = traced
+        gbuffer.ao.reshape(-1)[pixels] = ao  # from_channels and render: contiguous arrays
+        gbuffer.ao_var.reshape(-1)[pixels] = ao_var
+        count += len(pixels)
+    if not np.isnan(gbuffer.ao).any():  # every valid pixel traced: the full render
+        gbuffer.meta = {k: v for k, v in gbuffer.meta.items() if k not in SPARSE_KEYS}
+        write_cached(gbuffer, key.scene, key.view, cache_dir)
+        remove_sparse(key.scene, key.view, cache_dir)
+    elif count or fresh:
+        gbuffer.meta.update(store_sparse(gbuffer, key.scene, key.view, cache_dir))
+    gbuffer.meta["ao_traced"] = count
+    gbuffer.meta["cached"] = count == 0 and not fresh
+    return gbuffer
+
 
 def render_cached(
-    scene: Scene,
-    view: int = 0,
-    resolution: Any = (256, 256),
-    spp: int = 256,
-    radius: float | None = None,
-    seed: int = 0,
+    key: RenderKey,
     cache_dir: str | os.PathLike[str] = "out",
     *,
     force: bool = False,
     progress: bool | None = None,
     pixels: Any = None,
 ) -> GBuffer:
-    """:func:`render` through a cache directory.
+    """:func:`render` of ``key`` through a cache directory.
 
     Reuses ``<cache_dir>/<stem>.exr`` only when its sidecar ``<stem>.json`` matches every input
     in :data:`SIDECAR_INPUTS` and names the EXR's SHA-256; otherwise (or with ``force``) it
@@ -110,46 +173,31 @@ def render_cached(
     """
     t0 = time.perf_counter()
     if not force:
-        hit = load_cached(scene, view, resolution, spp, radius, seed, cache_dir)
+        hit = load_cached(key, cache_dir)
         if hit is not None:
             hit.meta["cached"] = True
             if pixels is not None:
-                check_pixels(pixels, parse_resolution(resolution))
+                check_pixels(pixels, key.size)
                 hit.meta["ao_traced"] = 0
             return hit
-    sparse = None if force else load_sparse(scene, view, resolution, spp, radius, seed, cache_dir)
+    sparse = None if force else load_sparse(key, cache_dir)
     if sparse is None and pixels is None:
-        gb = render(scene, view, resolution, spp, radius, seed, progress=progress)
+        gb = render(key, progress=progress)
         gb.meta["node"] = LOCAL_NODE
-        write_cached(gb, scene, view, cache_dir)
+        write_cached(gb, key.scene, key.view, cache_dir)
         gb.meta["cached"] = False
         return gb
+    traced = None
     if sparse is None:
-        gb = render(scene, view, resolution, spp, radius, seed, progress=progress, pixels=pixels)
+        gb = render(key, progress=progress, pixels=pixels)
     else:
         gb = sparse
-        valid = gb.valid.reshape(-1) > 0
-        want = (np.flatnonzero(valid) if pixels is None
-                else check_pixels(pixels, parse_resolution(resolution)))
-        ao, var = gb.ao.reshape(-1), gb.ao_var.reshape(-1)
-        missing = want[valid[want] & np.isnan(ao[want])]
+        missing = missing_ao(gb, pixels)
         if len(missing):
-            _, ao[missing], var[missing] = trace_ao(scene, view, resolution, spp, radius, seed,
-                                                    missing, progress=progress)
-        gb.meta["ao_traced"] = len(missing)
+            traced = trace_ao(key, missing, progress=progress)
     gb.meta["node"] = LOCAL_NODE
     gb.meta["render_seconds"] = round(time.perf_counter() - t0, 3)
-    traced = int(gb.meta["ao_traced"])
-    if not np.isnan(gb.ao).any():  # every valid pixel traced: the full render
-        meta = {k: v for k, v in gb.meta.items() if k not in SPARSE_KEYS}
-        gb.meta = meta
-        write_cached(gb, scene, view, cache_dir)
-        remove_sparse(scene, view, cache_dir)
-    elif traced or sparse is None:
-        gb.meta.update(store_sparse(gb, scene, view, cache_dir))
-    gb.meta["ao_traced"] = traced
-    gb.meta["cached"] = traced == 0 and sparse is not None
-    return gb
+    return keep_traced(gb, key, cache_dir, fresh=sparse is None, traced=traced)
 
 
 def sample_view(
@@ -163,32 +211,39 @@ def sample_view(
     return sample_pixels(drawable, budget, seed, segment=segment)
 
 
+def draw_sample(
+    key: RenderKey, gbuffer: GBuffer, budget: int | None, seed: int = 0, *,
+    segment: int = DEFAULT_SEGMENT, drawable: Drawable | None = None,
+) -> PixelSample:
+    """The sample of ``budget`` pixels of ``key``'s view with ``seed``: of ``drawable(key,
+    gbuffer)`` (:data:`Drawable`), or of the valid, unmasked pixels (:func:`sample_view`)."""
+    if drawable is None:
+        return sample_view(gbuffer, budget, seed, segment=segment)
+    return sample_pixels(drawable(key, gbuffer), budget, seed, segment=segment)
+
+
 def render_sample(
-    scene: Scene,
-    view: int = 0,
-    resolution: Any = (256, 256),
-    spp: int = 256,
-    radius: float | None = None,
-    seed: int = 0,
+    key: RenderKey,
     cache_dir: str | os.PathLike[str] = "out",
     *,
     budget: int | None,
     sample_seed: int = 0,
     segment: int = DEFAULT_SEGMENT,
+    drawable: Drawable | None = None,
     force: bool = False,
     progress: bool | None = None,
 ) -> tuple[GBuffer, PixelSample]:
-    """Ground truth under a pixel budget: the whole G-buffer, a sample of ``budget`` drawable
-    pixels (:func:`sample_view` with ``sample_seed``) and AO traced there, all through the cache
-    (:func:`render_cached`: what a store holds is reused, a larger budget traces only the pixels
-    it adds). ``budget=None`` samples every drawable pixel. Returns the G-buffer (AO NaN at the
-    valid pixels not traced) and the sample; ``meta["render_seconds"]`` covers both steps."""
+    """Ground truth of ``key`` under a pixel budget: the whole G-buffer, a sample of ``budget``
+    drawable pixels (:func:`draw_sample` with ``sample_seed``; by default the valid, unmasked
+    ones) and AO traced there, all through the cache (:func:`render_cached`: what a store holds
+    is reused, a larger budget traces only the pixels it adds). ``budget=None`` samples every
+    drawable pixel. Returns the G-buffer (AO NaN at the valid pixels not traced) and the
+    sample; ``meta["render_seconds"]`` covers both steps."""
     t0 = time.perf_counter()
     kw = dict(cache_dir=cache_dir, progress=progress)
-    base = render_cached(scene, view, resolution, spp, radius, seed, force=force,
-                         pixels=np.array([], np.int64), **kw)
-    sample = sample_view(base, budget, sample_seed, segment=segment)
-    gb = render_cached(scene, view, resolution, spp, radius, seed, pixels=sample, **kw)
+    base = render_cached(key, force=force, pixels=np.array([], np.int64), **kw)
+    sample = draw_sample(key, base, budget, sample_seed, segment=segment, drawable=drawable)
+    gb = render_cached(key, pixels=sample, **kw)
     gb.meta["render_seconds"] = round(time.perf_counter() - t0, 3)
     gb.meta["ao_traced"] += base.meta["ao_traced"]
     gb.meta["cached"] = bool(base.meta["cached"] and gb.meta["cached"])

@@ -55,7 +55,8 @@ def render_view(scene: str, view: int, resolution: Any, spp: int, quality: int,
     from .solve import kernel_scale_candidates
 
     sc = get_scene(scene)
-    gb = groundtruth.render_cached(sc, view, resolution, spp, None, seed, cache, progress=False)
+    key = groundtruth.RenderKey(sc, view, resolution, spp, None, seed)
+    gb = groundtruth.render_cached(key, cache, progress=False)
     target = target_from_gbuffer(gb, scene_effects(sc), sc.stem(view))
     radius_px = projected_radius_px(sc.views[view].fov, target, float(gb.meta["radius"]))
     width = gb.z.shape[1]

@@ -5,6 +5,7 @@ Real Mitsuba renders at small sizes; the analytic values are computed here in Nu
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -135,7 +136,7 @@ def floor_distances(gb: gt.GBuffer) -> tuple[np.ndarray, np.ndarray]:
 # -------------------------------------------------------------------------------- geometry
 def test_plane_z_matches_analytic_and_reprojects():
     w, h = 32, 24  # non-square: the vertical extent follows the aspect ratio
-    gb = gt.render(plane_scene(), 0, (w, h), spp=1)
+    gb = gt.render(gt.RenderKey(plane_scene(), 0, (w, h), spp=1))
     expected = plane_z(TILTED, w, h, PLANE_POINT, PLANE_NORMAL)
     assert gb.z.dtype == np.float32 and gb.z.shape == (h, w)
     valid = gb.valid > 0
@@ -157,7 +158,7 @@ def test_reprojection_gives_intersection_positions():
     view = View(origin=(1.5, 1.6, -2.5), target=(0.0, 0.3, 0.8), fov=50.0)
     scene = Scene(name="balls", shapes=_spheres_shapes, views=(view,), radius=0.5)
     w, h = 24, 32
-    gb = gt.render(scene, 0, (w, h), spp=1)
+    gb = gt.render(gt.RenderKey(scene, 0, (w, h), spp=1))
     p = reproject(gb, view)
     valid = gb.valid > 0
     on_floor = np.abs(p[..., 1])
@@ -177,7 +178,7 @@ def test_box_face_normals_are_axes_in_camera_space():
         return {"box": box((0.0, 0.4, 0.0), 2 * half)}
 
     scene = Scene(name="box", shapes=shapes, views=(view,), radius=0.3, normals=True)
-    gb = gt.render(scene, 0, (32, 32), spp=1)
+    gb = gt.render(gt.RenderKey(scene, 0, (32, 32), spp=1))
     assert gb.normals is not None and gb.normals.shape == (3, 32, 32)
     _, right, up, f = camera_basis(view)
     to_cam = np.stack([right, up, f])  # rows: D3D axes in world space
@@ -209,7 +210,7 @@ def test_screen_x_and_camera_x_agree():
 
     scene = Scene(name="right", shapes=shapes, views=(view,), radius=0.3, normals=True)
     w = h = 32
-    gb = gt.render(scene, 0, (w, h), spp=1)
+    gb = gt.render(gt.RenderKey(scene, 0, (w, h), spp=1))
     rows, cols = np.nonzero(gb.valid > 0)
     assert len(cols) > 5
     assert cols.min() >= w // 2, "a thing right of centre is in the right half of the screen"
@@ -229,14 +230,14 @@ def test_screen_x_and_camera_x_agree():
 
 # ------------------------------------------------------------------------------------- AO
 def test_open_plane_ao_is_exactly_one():
-    gb = gt.render(plane_scene(), 0, (16, 16), spp=64, radius=0.5)
+    gb = gt.render(gt.RenderKey(plane_scene(), 0, (16, 16), spp=64, radius=0.5))
     assert (gb.valid > 0).all()
     assert (gb.ao == 1.0).all()
     assert (gb.ao_var == 0.0).all()
 
 
 def test_floor_in_front_of_wall_goes_to_half_for_large_radius():
-    gb = gt.render(WALL, 0, (32, 32), spp=256, radius=1000.0, seed=1)
+    gb = gt.render(gt.RenderKey(WALL, 0, (32, 32), spp=256, radius=1000.0, seed=1))
     floor, d = floor_distances(gb)
     near = floor & (d < 0.5)  # d / R < 5e-4: AO within 1e-3 of 1/2
     assert near.sum() > 50
@@ -251,7 +252,7 @@ def test_floor_in_front_of_wall_goes_to_half_for_large_radius():
 
 def test_floor_in_front_of_wall_matches_numerical_integral():
     spp, radius = 256, 0.5
-    gb = gt.render(WALL, 0, (32, 32), spp=spp, radius=radius, seed=2)
+    gb = gt.render(gt.RenderKey(WALL, 0, (32, 32), spp=spp, radius=radius, seed=2))
     floor, d = floor_distances(gb)
     assert floor.sum() > 300
     truth = wall_ao(d[floor], radius)
@@ -270,7 +271,7 @@ def test_error_falls_like_inverse_sqrt_spp_and_matches_variance():
     radius = 0.5
     rms, predicted = {}, {}
     for spp in (16, 256):
-        gb = gt.render(WALL, 0, (32, 32), spp=spp, radius=radius, seed=3)
+        gb = gt.render(gt.RenderKey(WALL, 0, (32, 32), spp=spp, radius=radius, seed=3))
         floor, d = floor_distances(gb)
         truth = wall_ao(d[floor], radius)
         sel = truth < 0.98
@@ -283,22 +284,22 @@ def test_error_falls_like_inverse_sqrt_spp_and_matches_variance():
 
 
 def test_seeded_and_independent_of_chunking(monkeypatch):
-    a = gt.render(WALL, 0, (16, 16), spp=32, seed=5)
-    b = gt.render(WALL, 0, (16, 16), spp=32, seed=5)
-    c = gt.render(WALL, 0, (16, 16), spp=32, seed=6)
+    a = gt.render(gt.RenderKey(WALL, 0, (16, 16), spp=32, seed=5))
+    b = gt.render(gt.RenderKey(WALL, 0, (16, 16), spp=32, seed=5))
+    c = gt.render(gt.RenderKey(WALL, 0, (16, 16), spp=32, seed=6))
     np.testing.assert_array_equal(a.ao, b.ao)
     assert not np.array_equal(a.ao, c.ao)
     from fit import _render
 
     monkeypatch.setattr(_render, "RAY_CHUNK", 100)  # many small chunks, a partial last one
-    d = gt.render(WALL, 0, (16, 16), spp=32, seed=5)
+    d = gt.render(gt.RenderKey(WALL, 0, (16, 16), spp=32, seed=5))
     np.testing.assert_array_equal(a.ao, d.ao)
     np.testing.assert_array_equal(a.z, d.z)
 
 
 def test_ao_var_is_variance_of_the_mean():
     spp = 64
-    gb = gt.render(WALL, 0, (16, 16), spp=spp, seed=4)
+    gb = gt.render(gt.RenderKey(WALL, 0, (16, 16), spp=spp, seed=4))
     k = np.rint(gb.ao * spp)
     np.testing.assert_allclose(gb.ao * spp, k, atol=1e-3)  # a fraction of spp rays
     m = k / spp
@@ -309,7 +310,7 @@ def test_ao_var_is_variance_of_the_mean():
 # -------------------------------------------------------------------------------- effects
 def test_crevices_has_only_the_base_channels(tmp_path):
     scene = get_scene("crevices", views=1)
-    gb = gt.render_cached(scene, 0, (16, 16), 4, None, 0, tmp_path)
+    gb = gt.render_cached(gt.RenderKey(scene, 0, (16, 16), 4, None, 0), tmp_path)
     assert gb.normals is None and gb.mask is None and gb.msaa is None
     assert set(read_exr(tmp_path / "crevices.exr")) == {"Z", "AO", "AO.var", "valid"}
     side = json.loads((tmp_path / "crevices.json").read_text())
@@ -322,7 +323,7 @@ def test_crevices_has_only_the_base_channels(tmp_path):
 def test_terrain_mask_is_zero_exactly_on_terrain_pixels():
     terrain = get_scene("terrain", views=1)
     w, h = 32, 24
-    gb = gt.render(terrain, 0, (w, h), spp=2)
+    gb = gt.render(gt.RenderKey(terrain, 0, (w, h), spp=2))
     assert gb.mask is not None and gb.normals is None and gb.msaa is None
     assert set(np.unique(gb.mask)) <= {0.0, 1.0}
     only = Scene(
@@ -331,7 +332,7 @@ def test_terrain_mask_is_zero_exactly_on_terrain_pixels():
         views=terrain.views,
         radius=0.5,
     )
-    ref = gt.render(only, 0, (w, h), spp=1)
+    ref = gt.render(gt.RenderKey(only, 0, (w, h), spp=1))
     is_terrain = (gb.valid > 0) & (ref.valid > 0) & np.isclose(gb.z, ref.z, rtol=1e-6)
     assert is_terrain.sum() > 0.2 * w * h and (~is_terrain & (gb.valid > 0)).sum() > 10
     np.testing.assert_array_equal(gb.mask == 0, is_terrain)
@@ -340,7 +341,7 @@ def test_terrain_mask_is_zero_exactly_on_terrain_pixels():
 def test_msaa_samples_match_analytic_depth_on_a_plane():
     w, h = 24, 16
     for samples in (2, 4, 8):
-        gb = gt.render(plane_scene(msaa=samples), 0, (w, h), spp=1)
+        gb = gt.render(gt.RenderKey(plane_scene(msaa=samples), 0, (w, h), spp=1))
         assert gb.msaa is not None and gb.msaa.shape == (samples, h, w)
         for k, (sx, sy) in enumerate(MSAA_POSITIONS[samples]):
             expected = plane_z(TILTED, w, h, PLANE_POINT, PLANE_NORMAL, (sx / 16, sy / 16))
@@ -353,7 +354,7 @@ def test_msaa_samples_match_analytic_depth_on_a_plane():
 def test_thin_msaa_samples_differ_along_pole_edges():
     thin = get_scene("thin", views=1)
     w = h = 48
-    gb = gt.render(thin, 0, (w, h), spp=2)
+    gb = gt.render(gt.RenderKey(thin, 0, (w, h), spp=2))
     assert gb.msaa is not None and gb.msaa.shape == (4, h, w)
     assert gb.normals is None and gb.mask is None
     finite = np.isfinite(gb.msaa).all(0)
@@ -377,7 +378,7 @@ def test_thin_msaa_samples_differ_along_pole_edges():
 def test_detail_depth_from_base_normals_from_displaced_copy():
     detail = get_scene("detail", views=1)
     w = h = 32
-    gb = gt.render(detail, 0, (w, h), spp=4)
+    gb = gt.render(gt.RenderKey(detail, 0, (w, h), spp=4))
     assert gb.normals is not None and gb.mask is None and gb.msaa is None
     base = Scene(
         name="detail-base",
@@ -386,7 +387,7 @@ def test_detail_depth_from_base_normals_from_displaced_copy():
         radius=detail.radius,
         normals=True,
     )
-    ref = gt.render(base, 0, (w, h), spp=1)
+    ref = gt.render(gt.RenderKey(base, 0, (w, h), spp=1))
     np.testing.assert_array_equal(gb.z, ref.z)  # Z comes from the smooth base surfaces
     valid = gb.valid > 0
     np.testing.assert_allclose(np.linalg.norm(gb.normals[:, valid], axis=0), 1.0, atol=1e-4)
@@ -399,7 +400,7 @@ def test_detail_depth_from_base_normals_from_displaced_copy():
 
 def test_cornell_box_and_multiview_stems(tmp_path):
     scene = get_scene("cornell-box", views=2)
-    gb = gt.render_cached(scene, 1, (12, 12), 4, None, 0, tmp_path)
+    gb = gt.render_cached(gt.RenderKey(scene, 1, (12, 12), 4, None, 0), tmp_path)
     assert (gb.valid > 0).mean() > 0.5
     assert os.path.isfile(tmp_path / "cornell-box.view1.exr")
     assert os.path.isfile(tmp_path / "cornell-box.view1.json")
@@ -419,11 +420,10 @@ def _box_scene(x: float) -> Scene:
 
 
 def test_cache_reuses_and_rerenders(tmp_path):
-    scene = _box_scene(0.0)
-    args = dict(view=0, resolution=(8, 8), spp=4, radius=None, seed=0, cache_dir=tmp_path)
-    first = gt.render_cached(scene, **args)
+    key = gt.RenderKey(_box_scene(0.0), 0, (8, 8), 4, None, 0)
+    first = gt.render_cached(key, tmp_path)
     assert first.meta["cached"] is False
-    second = gt.render_cached(scene, **args)
+    second = gt.render_cached(key, tmp_path)
     assert second.meta["cached"] is True
     for name in ("z", "ao", "ao_var", "valid"):
         np.testing.assert_array_equal(getattr(first, name), getattr(second, name))
@@ -434,16 +434,17 @@ def test_cache_reuses_and_rerenders(tmp_path):
         dict(seed=1),
     ]
     for change in changes:
-        gb = gt.render_cached(scene, **{**args, **change})
+        gb = gt.render_cached(dataclasses.replace(key, **change), tmp_path)
         assert gb.meta["cached"] is False, change
-        again = gt.render_cached(scene, **{**args, **change})
+        again = gt.render_cached(dataclasses.replace(key, **change), tmp_path)
         assert again.meta["cached"] is True, change
-        gt.render_cached(scene, **args)  # back to the original inputs: re-rendered
-    moved = gt.render_cached(_box_scene(0.1), **args)  # same name, different content
+        gt.render_cached(key, tmp_path)  # back to the original inputs: re-rendered
+    moved_key = dataclasses.replace(key, scene=_box_scene(0.1))  # same name, other content
+    moved = gt.render_cached(moved_key, tmp_path)
     assert moved.meta["cached"] is False
     assert not np.array_equal(moved.z, first.z)
     # the explicit radius equal to the default is the same request
-    same = gt.render_cached(_box_scene(0.1), **{**args, "radius": 0.3})
+    same = gt.render_cached(dataclasses.replace(moved_key, radius=0.3), tmp_path)
     assert same.meta["cached"] is True
     leftovers = [p for p in os.listdir(tmp_path) if ".tmp" in p]
     assert leftovers == []
@@ -451,41 +452,41 @@ def test_cache_reuses_and_rerenders(tmp_path):
 
 def test_interrupted_writes_are_not_trusted(tmp_path):
     scene = _box_scene(0.0)
-    args = dict(view=0, resolution=(8, 8), spp=4, radius=None, seed=0, cache_dir=tmp_path)
+    key = gt.RenderKey(scene, 0, (8, 8), 4, None, 0)
     exr, side = gt.cache_paths(scene, 0, tmp_path)
 
     # 1. only leftover temp files of an interrupted write: rendered from scratch
     (tmp_path / ".boxy.exr.abc.tmp.exr").write_bytes(b"partial")
     (tmp_path / ".boxy.json.abc.tmp.json").write_text("{}")
-    assert gt.render_cached(scene, **args).meta["cached"] is False
+    assert gt.render_cached(key, tmp_path).meta["cached"] is False
 
     # 2. an EXR whose sidecar is missing (crash between the two renames)
     os.remove(side)
-    assert gt.render_cached(scene, **args).meta["cached"] is False
+    assert gt.render_cached(key, tmp_path).meta["cached"] is False
 
     # 3. a truncated EXR next to a matching sidecar
     data = Path(exr).read_bytes()
     Path(exr).write_bytes(data[: len(data) // 2])
-    assert gt.render_cached(scene, **args).meta["cached"] is False
-    assert gt.render_cached(scene, **args).meta["cached"] is True
+    assert gt.render_cached(key, tmp_path).meta["cached"] is False
+    assert gt.render_cached(key, tmp_path).meta["cached"] is True
 
     # 4. a complete EXR of another render under a sidecar that matches this request
     other = tmp_path / "other"
-    gt.render_cached(scene, **{**args, "seed": 9, "cache_dir": other})
+    gt.render_cached(dataclasses.replace(key, seed=9), other)
     shutil.copy(gt.cache_paths(scene, 0, other)[0], exr)
-    gb = gt.render_cached(scene, **args)
+    gb = gt.render_cached(key, tmp_path)
     assert gb.meta["cached"] is False
-    ref = gt.render(scene, 0, (8, 8), 4, None, 0)
+    ref = gt.render(key)
     np.testing.assert_array_equal(gb.ao, ref.ao)
 
     # 5. a sidecar but no EXR
     os.remove(exr)
-    assert gt.render_cached(scene, **args).meta["cached"] is False
+    assert gt.render_cached(key, tmp_path).meta["cached"] is False
 
     # 6. a corrupt sidecar
     with open(side, "w") as f:
         f.write('{"scene": "boxy", ')
-    assert gt.render_cached(scene, **args).meta["cached"] is False
+    assert gt.render_cached(key, tmp_path).meta["cached"] is False
 
 
 # ------------------------------------------------------------------------------------ CLI
@@ -554,7 +555,7 @@ def test_scalar_variant_gives_the_same_numbers():
         "sys.path.insert(0, sys.argv[1])\n"
         "import tests.test_groundtruth as t\n"
         "from fit import groundtruth as gt\n"
-        "gb = gt.render(t.WALL, 0, (6, 5), spp=8, seed=2)\n"
+        "gb = gt.render(gt.RenderKey(t.WALL, 0, (6, 5), spp=8, seed=2))\n"
         "print(json.dumps({'variant': gb.meta['variant'], 'ao': gb.ao.tolist(),"
         " 'z': gb.z.tolist()}))\n"
     )
@@ -577,6 +578,6 @@ def test_scalar_variant_gives_the_same_numbers():
     assert res.returncode == 0, res.stderr
     scalar = json.loads(res.stdout.strip().splitlines()[-1])
     assert scalar["variant"] == "scalar_rgb"
-    vec = gt.render(WALL, 0, (6, 5), spp=8, seed=2)
+    vec = gt.render(gt.RenderKey(WALL, 0, (6, 5), spp=8, seed=2))
     np.testing.assert_allclose(np.array(scalar["z"]), vec.z, rtol=1e-5)
     np.testing.assert_array_equal(np.array(scalar["ao"], dtype=np.float32), vec.ao)

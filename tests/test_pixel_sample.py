@@ -3,6 +3,7 @@ error, and ground truth traced at sampled pixels only (exact against a full rend
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -211,22 +212,23 @@ RES, SPP, SEED = (40, 30), 16, 3
 @pytest.mark.parametrize("name", ["crevices", "thin", "detail", "terrain"])
 def test_sampled_ground_truth_equals_the_full_render_there(name):
     scene = get_scene(name, views=1)
-    full = gt.render(scene, 0, RES, SPP, None, SEED, progress=False)
+    key = gt.RenderKey(scene, 0, RES, SPP, None, SEED)
+    full = gt.render(key, progress=False)
     s = sample_pixels(full.valid > 0, 250, seed=1, segment=8)
-    part = gt.render(scene, 0, RES, SPP, None, SEED, progress=False, pixels=s)
-    for key in ("z", "valid", "normals", "mask", "msaa"):  # the G-buffer stays whole
-        a, b = getattr(full, key), getattr(part, key)
-        assert (a is None and b is None) or np.array_equal(a, b), key
-    for key in ("ao", "ao_var"):
-        np.testing.assert_array_equal(getattr(part, key).reshape(-1)[s.pixels],
-                                      getattr(full, key).reshape(-1)[s.pixels])
+    part = gt.render(key, progress=False, pixels=s)
+    for name in ("z", "valid", "normals", "mask", "msaa"):  # the G-buffer stays whole
+        a, b = getattr(full, name), getattr(part, name)
+        assert (a is None and b is None) or np.array_equal(a, b), name
+    for name in ("ao", "ao_var"):
+        np.testing.assert_array_equal(getattr(part, name).reshape(-1)[s.pixels],
+                                      getattr(full, name).reshape(-1)[s.pixels])
     elsewhere = (full.valid.reshape(-1) > 0) & ~np.isin(np.arange(full.ao.size), s.pixels)
     assert np.isnan(part.ao.reshape(-1)[elsewhere]).all()
     sky = full.valid == 0
     assert (part.ao[sky] == 1).all() and (part.ao_var[sky] == 0).all()
     assert part.meta["ao_traced"] == 250
     some = np.arange(0, RES[0] * RES[1], 7)  # sky included: 1 and 0 there
-    idx, ao, var = trace_ao(scene, 0, RES, SPP, None, SEED, some)
+    idx, ao, var = trace_ao(key, some)
     np.testing.assert_array_equal(ao, full.ao.reshape(-1)[idx])
     np.testing.assert_array_equal(var, full.ao_var.reshape(-1)[idx])
 
@@ -235,7 +237,7 @@ def test_sampled_ground_truth_equals_the_full_render_there(name):
 @pytest.mark.xdist_group("mitsuba")
 def test_full_render_is_unchanged_without_pixels():
     scene = get_scene("crevices", views=1)
-    a = gt.render(scene, 0, (24, 16), 8, None, 0, progress=False)
+    a = gt.render(gt.RenderKey(scene, 0, (24, 16), 8, None, 0), progress=False)
     assert "ao_traced" not in a.meta and not np.isnan(a.ao).any()
 
 
@@ -261,38 +263,38 @@ class RayCounter:
 @pytest.mark.xdist_group("mitsuba")
 def test_cache_traces_only_missing_pixels(tmp_path, monkeypatch):
     scene = get_scene("crevices", views=1)
-    args = dict(resolution=RES, spp=SPP, radius=None, seed=SEED, cache_dir=tmp_path)
-    full = gt.render(scene, 0, RES, SPP, None, SEED, progress=False)
+    key = gt.RenderKey(scene, 0, RES, SPP, None, SEED)
+    full = gt.render(key, progress=False)
     valid = full.valid > 0
     small, large = sample_pixels(valid, 200, seed=4), sample_pixels(valid, 700, seed=4)
     rays = RayCounter(monkeypatch)
 
-    a = gt.render_cached(scene, 0, pixels=small, **args)
+    a = gt.render_cached(key, tmp_path, pixels=small)
     assert (a.meta["ao_traced"], a.meta["cached"], rays.take()) == (200, False, 200 * SPP)
     assert not os.path.exists(gt.cache_paths(scene, 0, tmp_path)[0])  # no full EXR yet
-    b = gt.render_cached(scene, 0, pixels=small, **args)
+    b = gt.render_cached(key, tmp_path, pixels=small)
     assert (b.meta["ao_traced"], b.meta["cached"], rays.take()) == (0, True, 0)
-    c = gt.render_cached(scene, 0, pixels=large, **args)
+    c = gt.render_cached(key, tmp_path, pixels=large)
     assert (c.meta["ao_traced"], c.meta["ao_pixels"], rays.take()) == (500, 700, 500 * SPP)
     np.testing.assert_array_equal(large.take(c.ao), large.take(full.ao))
     np.testing.assert_array_equal(large.take(c.ao_var), large.take(full.ao_var))
     np.testing.assert_array_equal(c.z, full.z)
 
     # a full render completes the store: only the pixels still missing
-    d = gt.render_cached(scene, 0, **args)
+    d = gt.render_cached(key, tmp_path)
     assert rays.take() == (int(valid.sum()) - 700) * SPP
-    for key in ("ao", "ao_var", "z", "valid"):
-        np.testing.assert_array_equal(getattr(d, key), getattr(full, key))
+    for name in ("ao", "ao_var", "z", "valid"):
+        np.testing.assert_array_equal(getattr(d, name), getattr(full, name))
     assert not any(os.path.exists(p) for p in gt.sparse_paths(scene, 0, tmp_path))
     side = json.loads(Path(gt.cache_paths(scene, 0, tmp_path)[1]).read_text())
     assert "ao_pixels" not in side and side["seed"] == SEED
 
     # ...which then serves any sample, tracing nothing
-    e = gt.render_cached(scene, 0, pixels=large, **args)
+    e = gt.render_cached(key, tmp_path, pixels=large)
     assert (e.meta["cached"], e.meta["ao_traced"], rays.take()) == (True, 0, 0)
 
     # other inputs: nothing stored is trusted, everything requested is traced
-    other = gt.render_cached(scene, 0, **{**args, "seed": SEED + 1}, pixels=small)
+    other = gt.render_cached(dataclasses.replace(key, seed=SEED + 1), tmp_path, pixels=small)
     assert (other.meta["ao_traced"], rays.take()) == (200, 200 * SPP)
     assert other.meta["seed"] == SEED + 1
 
@@ -301,14 +303,14 @@ def test_cache_traces_only_missing_pixels(tmp_path, monkeypatch):
 @pytest.mark.xdist_group("mitsuba")
 def test_a_damaged_sparse_store_is_never_trusted(tmp_path, monkeypatch):
     scene = get_scene("crevices", views=1)
-    args = dict(resolution=RES, spp=SPP, radius=None, seed=SEED, cache_dir=tmp_path)
-    first = gt.render_cached(scene, 0, pixels=np.arange(0, 1200, 3), **args)
+    key = gt.RenderKey(scene, 0, RES, SPP, None, SEED)
+    first = gt.render_cached(key, tmp_path, pixels=np.arange(0, 1200, 3))
     _, npz_path, json_path = gt.sparse_paths(scene, 0, tmp_path)
     with open(npz_path, "r+b") as f:
         f.seek(-8, os.SEEK_END)
         f.write(b"\0" * 8)
     rays = RayCounter(monkeypatch)
-    again = gt.render_cached(scene, 0, pixels=np.arange(0, 1200, 3), **args)
+    again = gt.render_cached(key, tmp_path, pixels=np.arange(0, 1200, 3))
     assert again.meta["ao_traced"] == first.meta["ao_traced"] > 0
     assert rays.take() == first.meta["ao_traced"] * SPP
     np.testing.assert_array_equal(again.ao, first.ao)
@@ -317,28 +319,28 @@ def test_a_damaged_sparse_store_is_never_trusted(tmp_path, monkeypatch):
     with open(json_path, "w") as f:
         json.dump(side, f)
     one = np.flatnonzero(first.valid.reshape(-1) > 0)[:1]
-    assert gt.render_cached(scene, 0, pixels=one, **args).meta["ao_traced"] == 1
+    assert gt.render_cached(key, tmp_path, pixels=one).meta["ao_traced"] == 1
 
 
 @pytest.mark.slow
 @pytest.mark.xdist_group("mitsuba")
 def test_render_sample_draws_unmasked_pixels_and_grows(tmp_path, monkeypatch):
     scene = get_scene("terrain", views=1)  # declares a mask
-    args = dict(resolution=(64, 48), spp=8, radius=None, seed=0, cache_dir=tmp_path)
-    full = gt.render(scene, 0, (64, 48), 8, None, 0, progress=False)
+    key = gt.RenderKey(scene, 0, (64, 48), 8, None, 0)
+    full = gt.render(key, progress=False)
     drawable = (full.valid > 0) & (full.mask > 0)
     assert 100 < drawable.sum() < (full.valid > 0).sum()
     rays = RayCounter(monkeypatch)
-    gb, s = gt.render_sample(scene, 0, budget=150, sample_seed=2, **args)
+    gb, s = gt.render_sample(key, tmp_path, budget=150, sample_seed=2)
     assert drawable.reshape(-1)[s.pixels].all() and len(s) == 150
     assert rays.take() == 150 * 8 and gb.meta["ao_traced"] == 150
     np.testing.assert_array_equal(s.pixels, sample_pixels(drawable, 150, 2).pixels)
     np.testing.assert_array_equal(s.take(gb.ao), s.take(full.ao))
     np.testing.assert_array_equal(gb.z, full.z)
-    gb2, s2 = gt.render_sample(scene, 0, budget=300, sample_seed=2, **args)
+    gb2, s2 = gt.render_sample(key, tmp_path, budget=300, sample_seed=2)
     assert rays.take() == 150 * 8 and gb2.meta["ao_traced"] == 150  # the added pixels only
     np.testing.assert_array_equal(s2.take(gb2.ao_var), s2.take(full.ao_var))
-    gb3, _ = gt.render_sample(scene, 0, budget=300, sample_seed=2, **args)
+    gb3, _ = gt.render_sample(key, tmp_path, budget=300, sample_seed=2)
     assert gb3.meta["cached"] and rays.take() == 0
 
 
@@ -356,8 +358,7 @@ def test_render_cli_traces_the_sample_and_records_it(tmp_path):
     assert render_main([*args, "--pixels", "500"]) == 0
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["renders"][0]["ao_traced"] == 200
-    full = gt.render(get_scene("crevices"), 0, (48, 48), 8)
-    gb, sample = gt.render_sample(get_scene("crevices"), 0, (48, 48), 8, cache_dir=tmp_path,
-                                  budget=500, progress=False)
+    key = gt.RenderKey(get_scene("crevices"), 0, (48, 48), 8)
+    full = gt.render(key)
+    gb, sample = gt.render_sample(key, tmp_path, budget=500, progress=False)
     np.testing.assert_array_equal(gb.ao.ravel()[sample.pixels], full.ao.ravel()[sample.pixels])
-    assert render_main([*args, "--pixels", "300", "--ray", "local"]) == 1

@@ -122,8 +122,8 @@ def test_fitted_error_is_reproduced_from_the_cached_ground_truth(run):
     cfg = data["config"]
     scene = get_scene("crevices", views=1)
     folder = study.cache_dir(str(cache), cfg["resolution"], cfg["spp"], cfg["seed"])
-    gb = groundtruth.load_cached(scene, 0, cfg["resolution"], cfg["spp"], None, cfg["seed"],
-                                 folder)
+    key = groundtruth.RenderKey(scene, 0, cfg["resolution"], cfg["spp"], None, cfg["seed"])
+    gb = groundtruth.load_cached(key, folder)
     assert gb is not None
     t = target_from_gbuffer(gb, scene_effects(scene), "crevices")
     for r in data["fits"]:

@@ -19,14 +19,16 @@ def load_scene_targets(cfg: Mapping[str, Any], cache: str, progress: bool | None
     a Ray ``engine``, every missing view is first rendered as one task)."""
     from fit import groundtruth
     from fit.app import projected_radius_px, scene_effects
-    from fit.cluster import RenderRequest, render_views
+    from fit.cluster import render_views
+    from fit.groundtruth import RenderKey
     from fit.objective import target_from_gbuffer
     from fit.scenes import get_scene
 
     folder = cache_dir(cache, cfg["resolution"], cfg["spp"], cfg["seed"])
+    key = lambda sc, v: RenderKey(sc, v, cfg["resolution"], cfg["spp"], None, cfg["seed"])
     if engine is not None:
-        render_views([RenderRequest(sc, v, cfg["resolution"], cfg["spp"], None, cfg["seed"])
-                      for sc in (get_scene(n, views=cfg["views"]) for n in cfg["scenes"])
+        render_views([key(sc, v) for sc in (get_scene(n, views=cfg["views"])
+                                            for n in cfg["scenes"])
                       for v in range(len(sc.views))], folder, engine=engine, progress=progress)
     out = {}
     for name in bar(cfg["scenes"], progress, desc="ground truth"):
@@ -34,8 +36,7 @@ def load_scene_targets(cfg: Mapping[str, Any], cache: str, progress: bool | None
         effects = scene_effects(scene)
         targets, radii, gbs = [], [], []
         for v in range(len(scene.views)):
-            gb = groundtruth.render_cached(scene, v, cfg["resolution"], cfg["spp"], None,
-                                           cfg["seed"], folder, progress=False)
+            gb = groundtruth.render_cached(key(scene, v), folder, progress=False)
             t = target_from_gbuffer(gb, effects, scene.stem(v))
             gb.meta["view_name"] = scene.stem(v)
             targets.append(t)
@@ -50,7 +51,8 @@ def noise_curve(cfg: Mapping[str, Any], cache: str, progress: bool | None,
     """GT noise and render seconds against spp on one scene, view 0 (with a Ray ``engine``, one
     task per missing render)."""
     from fit import groundtruth
-    from fit.cluster import RenderRequest, render_views
+    from fit.cluster import render_views
+    from fit.groundtruth import RenderKey
     from fit.scenes import get_scene
 
     scene = get_scene(cfg["noise_scene"], views=1)
@@ -58,17 +60,16 @@ def noise_curve(cfg: Mapping[str, Any], cache: str, progress: bool | None,
     ref_spp, ref_seed = cfg["noise_reference_spp"], seed + 1
     jobs = [(s, seed) for s in cfg["noise_spp"]] + [(ref_spp, ref_seed)]
     folders = {job: cache_dir(cache, res, job[0], job[1], kind="-noise") for job in jobs}
+    keys = {job: RenderKey(scene, 0, res, job[0], None, job[1]) for job in jobs}
     if engine is not None:
-        render_views([RenderRequest(scene, 0, res, spp, None, sd) for spp, sd in jobs],
-                     [folders[job] for job in jobs], engine=engine, progress=progress)
-    elif any(groundtruth.load_cached(scene, 0, res, spp, None, sd, folders[(spp, sd)]) is None
-           for spp, sd in jobs):
+        render_views([keys[job] for job in jobs], [folders[job] for job in jobs],
+                     engine=engine, progress=progress)
+    elif any(groundtruth.load_cached(keys[job], folders[job]) is None for job in jobs):
         # a throw-away render first, so no timed render pays the scene build and kernel set-up
-        groundtruth.render(scene, 0, res, 2, None, seed, progress=False)
+        groundtruth.render(RenderKey(scene, 0, res, 2, None, seed), progress=False)
     renders = {}
-    for spp, sd in bar(jobs, progress, desc="GT noise vs spp"):
-        renders[(spp, sd)] = groundtruth.render_cached(scene, 0, res, spp, None, sd,
-                                                       folders[(spp, sd)], progress=False)
+    for job in bar(jobs, progress, desc="GT noise vs spp"):
+        renders[job] = groundtruth.render_cached(keys[job], folders[job], progress=False)
     ref = renders[(ref_spp, ref_seed)]
     valid = np.asarray(ref.valid) > 0.5
     ref_var = float(np.mean(ref.ao_var[valid], dtype=np.float64))
