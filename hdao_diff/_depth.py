@@ -14,6 +14,12 @@ def check_not_empty(shape: tuple[int, ...]) -> None:
         raise ShapeError(f"depth: expected at least one value, got shape {shape}")
 
 
+def out_of_range(kind: str, d):
+    """Where `d` (a float or an array: then element-wise) is no value a `kind` buffer holds:
+    linear camera Z is > 0 (+inf for sky), the other encodings lie in [0, 1]."""
+    return (d <= 0) if kind == "linear" else (d < 0) | (d > 1)
+
+
 def check_depth_values(kind: str, has_nan, dmin, dmax, near, far) -> None:
     """Eager range checks (values are host scalars or 0-d arrays)."""
     check_choice("kind", kind, DEPTH_KINDS)
@@ -22,13 +28,11 @@ def check_depth_values(kind: str, has_nan, dmin, dmax, near, far) -> None:
     if bool(has_nan):
         raise NonFiniteError("depth: expected no NaN values")
     lo, hi = float(dmin), float(dmax)
+    if not (out_of_range(kind, lo) or out_of_range(kind, hi)):
+        return
     if kind == "linear":
-        if lo <= 0:
-            raise ParameterError(f"depth: linear camera Z must be > 0 (+inf for sky), min is {lo}")
-    elif lo < 0 or hi > 1:
-        raise ParameterError(
-            f"depth: {kind} depth must lie in [0, 1], got values in [{lo}, {hi}]"
-        )
+        raise ParameterError(f"depth: linear camera Z must be > 0 (+inf for sky), min is {lo}")
+    raise ParameterError(f"depth: {kind} depth must lie in [0, 1], got values in [{lo}, {hi}]")
 
 
 def linearize(ops, d, near, far, kind: str):

@@ -24,8 +24,8 @@ def linearize_depth(depth: Float[ArrayLike, "..."], near: float, far: float, kin
     else:  # under jit: the same checks as run-time errors (eqx.error_if)
         _depth.check_depth_values(kind, False, 1.0, 1.0, near, far)  # kind, near, far only
         d = eqx.error_if(d, has_nan, "depth: expected no NaN values")
-        out = (d <= 0) if kind == "linear" else (d < 0) | (d > 1)
-        d = eqx.error_if(d, out.any(), f"depth: {kind} depth out of range (see linearize_depth)")
+        d = eqx.error_if(d, _depth.out_of_range(kind, d).any(),
+                         f"depth: {kind} depth out of range (see linearize_depth)")
     return _depth.linearize(_ops, d, near, far, kind)
 
 

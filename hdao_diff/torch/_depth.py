@@ -14,8 +14,10 @@ from . import _inputs, _ops
 def linearize_depth(depth: torch.Tensor, near: float, far: float, kind: str) -> torch.Tensor:
     """Camera-space Z from a depth buffer; the far-plane clear value becomes +inf (sky).
 
-    kind: "hardware" (0 at near, 1 at far), "reversed" (1 at near, 0 at far) or "linear" (the
-    buffer holds camera Z already). Any shape; float64 stays float64, other floats give float32.
+    kind: one of `hdao_diff.DEPTH_KINDS`, the encodings `hdao_diff._depth.linearize` decodes:
+    "linear" (the buffer holds camera Z already), or window depth between the `near` and `far`
+    planes ("hardware": 0 at near, 1 at far; "reversed": 1 at near, 0 at far). Any shape;
+    float64 stays float64, other floats give float32.
     """
     d = _inputs.float_input("depth", depth)
     _depth.check_not_empty(tuple(d.shape))
