@@ -38,10 +38,10 @@ UNIFORM_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("g_fHDAOKernelScaleY", "float", "kernel scale y at the fitted size"),
     ("g_fHDAOFittedWidth", "float", "width the kernel scale was fitted at"),
     ("g_fHDAOFittedHeight", "float", "height the kernel scale was fitted at"),
-    ("g_fZNear", "float", "camera near plane (hardware / reversed depth)"),
-    ("g_fZFar", "float", "camera far plane (hardware / reversed depth)"),
+    ("g_fZNear", "float", "camera near plane (depth other than linear)"),
+    ("g_fZFar", "float", "camera far plane (depth other than linear)"),
 )
-#: A baked pass's uniform block: the camera planes only (hardware / reversed depth).
+#: A baked pass's uniform block: the camera planes only (depth other than linear).
 CAMERA_FIELDS: tuple[tuple[str, str, str], ...] = (
     UNIFORM_FIELDS[10], UNIFORM_FIELDS[11],
     ("g_fHDAOPad0", "float", "unused (16-byte block)"),
@@ -56,8 +56,8 @@ class Variant:
     """What one emitted shader is: its language, form and declared effects.
 
     lang: hlsl, glsl or wgsl. form: baked (the fitted constants as literals) or uniform (every
-    parameter in the uniform block). depth_kind: hardware, reversed (with the camera planes as
-    uniforms) or linear. normals / mask: the pass reads a normals / mask texture. composite:
+    parameter in the uniform block). depth_kind: one of DEPTH_KINDS (all but linear with the
+    camera planes as uniforms). normals / mask: the pass reads a normals / mask texture. composite:
     it writes colour * AO instead of AO. stage: GLSL's one stage per file (fragment or compute);
     HLSL and WGSL hold the full-screen vertex shader, the pixel shader and the compute form.
     """
@@ -261,8 +261,8 @@ def emit(
         e.g. an HDAO module's `to_params()`.
     form: "baked" (the constants as literals: undetermined parameters ship their bound) or
         "uniform" (every parameter in the uniform block, see UNIFORM_FIELDS).
-    depth_kind: the depth buffer's encoding (hardware / reversed take the camera's near and far
-        planes as uniforms); None: the one params' ground truth records, else "linear".
+    depth_kind: the depth buffer's encoding, one of DEPTH_KINDS (all but linear take the camera's
+        near and far planes as uniforms); None: the one params' ground truth records, else "linear".
     normals: read a normals texture; None: as the params were fitted (normal_scale present).
     mask: read a mask texture. composite: write colour * AO. stage: GLSL's stage (fragment or
         compute, default compute); HLSL and WGSL hold every stage.

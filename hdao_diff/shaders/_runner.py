@@ -311,8 +311,8 @@ class Runner:
                  near: float | None = None, far: float | None = None) -> np.ndarray:
         """The shader's output for one frame: AO (H, W) float32, or colour * AO (4, H, W).
 
-        depth: (H, W) in the shader's encoding (hardware / reversed in [0, 1] with `near` and
-        `far`; linear camera Z, +inf for sky). normals (3, H, W), mask (H, W) bools and colour
+        depth: (H, W) in the shader's encoding (linear camera Z, +inf for sky; any other with
+        `near` and `far`). normals (3, H, W), mask (H, W) bools and colour
         (3 or 4, H, W) where the shader takes them; params (a params.json path or mapping) for
         the uniform form."""
         group, out, _keep, hw = self._bind_group(depth, normals, mask, colour, params, near, far)
