@@ -297,6 +297,8 @@ def _results(engine: Engine, fn: Callable[..., Any], todo: Sequence[int],
              progress: bool | None) -> Iterator[tuple[int, Any]]:
     """``(todo[k], result)`` of each call's task as it finishes (the tasks still in flight are
     cancelled when this is closed or fails)."""
+    if not calls:
+        return
     tasks = engine.run(fn, calls, desc=desc, progress=progress)
     with contextlib.closing(tasks):
         for k, result in tasks:
@@ -313,9 +315,10 @@ def render_views(
     progress: bool | None = None,
 ) -> list[Any]:
     """Every request through the cache, in order: reused when the cache holds it, else
-    rendered here (``engine=None``) or as one Ray task each, stored as each one finishes.
-    ``cache_dir`` is one folder, or one per request. Returns the G-buffers; each ``meta`` has
-    ``cached`` and ``node``."""
+    rendered here (``engine=None``) or as one Ray task each, stored as each one finishes. A
+    view with a sparse store (a pixel budget's) is completed: only its pixels without AO are
+    traced. ``cache_dir`` is one folder, or one per request. Returns the G-buffers; each
+    ``meta`` has ``cached`` and ``node``."""
     from . import _mitsuba, groundtruth
     from ._gbuffer import GBuffer
     from .exr import read_exr
@@ -335,18 +338,46 @@ def render_views(
     if engine is None:
         _signals.stage("render")
         for i in todo:
-            out[i] = groundtruth.render_cached(requests[i], dirs[i], force=True,
+            out[i] = groundtruth.render_cached(requests[i], dirs[i], force=force,
                                                progress=progress)
         return out
     variant = _mitsuba.variant()
-    for i, (exr, meta) in _results(engine, _render_task, todo,
-                                   [(requests[i], variant) for i in todo],
+    for i in [] if force else todo:
+        out[i] = groundtruth.load_sparse(requests[i], dirs[i])
+    whole = [i for i in todo if out[i] is None]
+    for i, (exr, meta) in _results(engine, _render_task, whole,
+                                   [(requests[i], variant) for i in whole],
                                    "ground truth (Ray)", progress):
         r, d = requests[i], dirs[i]
         side = groundtruth.store(exr, meta, r.scene, r.view, d)
         exr_path, _ = groundtruth.cache_paths(r.scene, r.view, d)
         out[i] = GBuffer.from_channels(read_exr(exr_path), {**side, "cached": False})
+    grow = [i for i in todo if i not in whole]
+    _trace_missing(engine, variant, requests, dirs, out,
+                   {i: groundtruth.missing_ao(out[i]) for i in grow}, (), progress)
     return out
+
+
+def _trace_missing(engine: Engine, variant: str, requests: Sequence[RenderKey],
+                   dirs: Sequence[Any], gbs: list[Any], missing: dict[int, np.ndarray],
+                   rendered: Sequence[int], progress: bool | None) -> None:
+    """AO at ``missing[i]`` for each G-buffer ``gbs[i]`` as one Ray task each, added to the
+    view's store as each finishes (``fit.groundtruth.keep_traced``); ``rendered``: the views
+    whose G-buffer this run rendered (their seconds add up)."""
+    from . import groundtruth
+
+    todo = [i for i, m in missing.items() if len(m)]
+    for i, (traced, node, seconds) in _results(engine, _trace_task, todo,
+                                               [(requests[i], variant, missing[i])
+                                                for i in todo], "AO (Ray)", progress):
+        gb = gbs[i]
+        before = gb.meta["render_seconds"] if i in rendered else 0.0
+        gb.meta.update(node=node, render_seconds=round(before + seconds, 3))
+        groundtruth.keep_traced(gb, requests[i], dirs[i], fresh=False, traced=traced)
+    for i in missing:
+        if i not in todo:  # nothing to trace: the view is what the cache held
+            gbs[i].meta.setdefault("ao_traced", 0)
+            gbs[i].meta.setdefault("cached", True)
 
 
 def render_samples(
@@ -385,16 +416,9 @@ def render_samples(
         gbs[i] = groundtruth.keep_traced(gb, requests[i], dirs[i], fresh=True)
     samples = [groundtruth.draw_sample(r, gb, budget, sample_seed, drawable=drawable)
                for (r, _), gb in zip(pairs, gbs, strict=True)]
-    missing = [groundtruth.missing_ao(gb, s) for gb, s in zip(gbs, samples, strict=True)]
-    todo = [i for i, m in enumerate(missing) if len(m)]
-    for i, (traced, node, seconds) in _results(engine, _trace_task, todo,
-                                               [(requests[i], variant, missing[i])
-                                                for i in todo], "AO at samples (Ray)",
-                                               progress):
-        gb = gbs[i]
-        before = gb.meta["render_seconds"] if i in rendered else 0.0
-        gb.meta.update(node=node, render_seconds=round(before + seconds, 3))
-        groundtruth.keep_traced(gb, requests[i], dirs[i], fresh=False, traced=traced)
+    missing = {i: groundtruth.missing_ao(gb, s)
+               for i, (gb, s) in enumerate(zip(gbs, samples, strict=True))}
+    _trace_missing(engine, variant, requests, dirs, gbs, missing, rendered, progress)
     return list(zip(gbs, samples, strict=True))
 
 

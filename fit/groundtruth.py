@@ -113,6 +113,13 @@ def missing_ao(gbuffer: GBuffer, pixels: Any = None) -> np.ndarray:
     return want[valid[want] & np.isnan(gbuffer.ao.reshape(-1)[want])]
 
 
+def _put(image: np.ndarray, pixels: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """A copy of ``image`` with ``values`` at the flat indices ``pixels``."""
+    out = np.array(image, np.float32)
+    out.reshape(-1)[pixels] = values
+    return out
+
+
 def keep_traced(
     gbuffer: GBuffer,
     key: RenderKey,
@@ -132,8 +139,9 @@ def keep_traced(
     count = int(gbuffer.meta.get("ao_traced", 0)) if fresh else 0
     if traced is not None:
         pixels, ao, ao_var = traced
-        gbuffer.ao.reshape(-1)[pixels] = ao  # from_channels and render: contiguous arrays
-        gbuffer.ao_var.reshape(-1)[pixels] = ao_var
+        # new arrays: a Ray result's are read-only views of its object store
+        gbuffer.ao, gbuffer.ao_var = (_put(gbuffer.ao, pixels, ao),
+                                      _put(gbuffer.ao_var, pixels, ao_var))
         count += len(pixels)
     if not np.isnan(gbuffer.ao).any():  # every valid pixel traced: the full render
         gbuffer.meta = {k: v for k, v in gbuffer.meta.items() if k not in SPARSE_KEYS}

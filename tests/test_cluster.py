@@ -1,6 +1,7 @@
 """Renders and per-scene fits on a real two-node Ray cluster (one CPU each, bound to 127.0.0.1):
-the same bytes and values as in process, a killed worker retried, an interrupted driver's rerun
-reusing what finished, and an address where nothing listens failing fast."""
+the same bytes and values as in process (pixel budgets included), a killed worker retried, an
+interrupted driver's rerun reusing what finished, and an address where nothing listens failing
+fast."""
 
 from __future__ import annotations
 
@@ -12,7 +13,9 @@ import sys
 import threading
 import time
 import warnings
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 # Ray swaps a loopback address for the machine's outward IP unless this is set before it loads;
@@ -22,13 +25,15 @@ ray = pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")
 
 from fit import cluster  # noqa: E402
+from fit import groundtruth as gt  # noqa: E402
 from fit._signals import TEST_STAGE_ENV  # noqa: E402
 from fit.scenes import get_scene  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]  # renders and fits on Ray
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TASK_TITLE = "ray::_render_task"  # a worker's process title while it runs a render task
+# a worker's process title while it runs a render task (whole, G-buffer or AO at a sample)
+TASK_TITLES = ("ray::_render_task", "ray::_gbuffer_task", "ray::_trace_task")
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +62,7 @@ def _render_tasks() -> list[psutil.Process]:
     out = []
     for p in psutil.process_iter(["cmdline"]):
         cmd = p.info["cmdline"] or []
-        if cmd and cmd[0].startswith(TASK_TITLE):
+        if cmd and cmd[0].startswith(TASK_TITLES):
             out.append(p)
     return out
 
@@ -84,6 +89,70 @@ def test_fit_on_the_cluster_equals_the_in_process_fit(address, tmp_path):
     run = json.loads((tmp_path / "o2" / "thin" / "run.json").read_text())
     assert [(r["scene"], r["view"], r["cached"]) for r in run["renders"]] == [("thin", 0, False)]
     assert run["renders"][0]["node"] in nodes and run["renders"][0]["seconds"] > 0
+
+
+BUDGET_ARGS = ["--scene", "terrain", "--views", "2", "--resolution", "32", "--spp", "16",
+               "--pixel-seed", "3", "--no-progress"]  # terrain declares a mask: never drawn
+
+
+def test_a_budgeted_render_on_the_cluster_equals_the_in_process_one(address, tmp_path):
+    from fit.cli import render_main
+
+    scene = get_scene("terrain", views=2)
+    keys = _requests(scene, 2)
+    here = cluster.render_samples(keys, tmp_path / "here", budget=40, sample_seed=3)
+    there = tmp_path / "there"
+    assert render_main([*BUDGET_ARGS, "--pixels", "40", "--out", str(there),
+                        "--ray", address]) == 0
+    run = json.loads((there / "run.json").read_text())
+    with cluster.connect(address) as engine:
+        nodes = {n["NodeID"] for n in ray.nodes()}
+        again = cluster.render_samples(keys, there, budget=40, sample_seed=3, engine=engine)
+        grown = cluster.render_samples(keys, there, budget=80, sample_seed=3, engine=engine)
+        full = cluster.render_views(keys, there, engine=engine)
+    for k, (a, s), (b, t), (g, u), f, rec in zip(keys, here, again, grown, full, run["renders"],
+                                                strict=True):
+        ref = gt.render(k, progress=False)
+        np.testing.assert_array_equal(s.pixels, t.pixels)
+        assert (ref.mask.reshape(-1)[t.pixels] > 0).all()
+        for name in ("ao", "ao_var"):  # exactly the in-process and the full render's
+            np.testing.assert_array_equal(t.take(getattr(b, name)), s.take(getattr(a, name)))
+            np.testing.assert_array_equal(t.take(getattr(b, name)), t.take(getattr(ref, name)))
+            np.testing.assert_array_equal(u.take(getattr(g, name)), u.take(getattr(ref, name)))
+        np.testing.assert_array_equal(b.z, a.z)
+        # the driver stored the same sparse store the in-process round does, rendered on Ray
+        assert rec["node"] in nodes and rec["ao_traced"] == len(t) and not rec["cached"]
+        for key in ("gbuffer_sha256", "ao_sha256", "ao_pixels"):
+            assert b.meta[key] == a.meta[key], key
+        assert b.meta["cached"] and b.meta["ao_traced"] == 0  # the rerun reuses it
+        assert set(s.pixels) <= set(u.pixels) and g.meta["ao_traced"] == len(u) - len(t)
+        # a full render completes the store: only the pixels it still lacks
+        assert f.meta["ao_traced"] == int((ref.valid > 0).sum()) - len(u)
+        for name in ("ao", "ao_var", "z", "valid"):
+            np.testing.assert_array_equal(getattr(f, name), getattr(ref, name))
+        assert not any(os.path.exists(p) for p in gt.sparse_paths(scene, k.view, there))
+        side = json.loads(Path(gt.cache_paths(scene, k.view, there)[1]).read_text())
+        assert side["exr_sha256"] == f.meta["exr_sha256"]
+    assert [p for p in os.listdir(there) if ".tmp" in p] == []
+
+
+def test_a_budgeted_fit_on_the_cluster_equals_the_in_process_fit(address, tmp_path):
+    from fit.cli import fit_main
+
+    args = [*BUDGET_ARGS, "--pixels", "60", "--no-grid", "--quality", "1"]
+    assert fit_main([*args, "--out", str(tmp_path / "o1"), "--cache", str(tmp_path / "c1")]) == 0
+    assert fit_main([*args, "--out", str(tmp_path / "o2"), "--cache", str(tmp_path / "c2"),
+                     "--ray", address]) == 0
+    a = json.loads((tmp_path / "o1" / "params.json").read_text())
+    b = json.loads((tmp_path / "o2" / "params.json").read_text())
+    for name in ("reject_radius", "accept_radius", "intensity"):
+        assert b[name] == a[name], name
+    mse = [k for k in a["report"] if k.startswith("mse_")]
+    assert mse and all(b["report"][k] == a["report"][k] for k in mse)
+    runs = [json.loads((tmp_path / o / "run.json").read_text()) for o in ("o1", "o2")]
+    assert runs[1]["pixels"] == runs[0]["pixels"]  # the same samples, traced on Ray
+    assert [r["ao_traced"] for r in runs[1]["renders"]] == [60, 60]
+    assert all(r["node"] != "local" for r in runs[1]["renders"])
 
 
 def test_a_killed_worker_is_retried_with_the_same_result(address, tmp_path):
