@@ -52,8 +52,13 @@ def srgb(x, xp: Any = jnp):
 
 
 def encode(x, loss: str, xp: Any = jnp):
-    """AO as the loss compares it."""
-    return srgb(x, xp) if loss == "srgb" else x
+    """AO as the loss compares it: one transfer per entry of LOSSES (a loss without one is an
+    error here, not a silent linear comparison)."""
+    if loss == "linear":
+        return x
+    if loss == "srgb":
+        return srgb(x, xp)
+    raise ParameterError(f"loss: no transfer defined for {loss!r} (LOSSES: {', '.join(LOSSES)})")
 
 
 class Target(eqx.Module):

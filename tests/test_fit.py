@@ -14,11 +14,12 @@ jax = pytest.importorskip("jax")
 pytest.importorskip("optimistix")
 
 import hdao_diff.jax as hdj  # noqa: E402
+from fit._options import LOSSES  # noqa: E402
 from fit.baseline import grid_search, hard_scorer, intensity_scorer  # noqa: E402
 from fit.hlsl import float_literal, hlsl_constants  # noqa: E402
-from fit.objective import Target, hard_mse, srgb  # noqa: E402
+from fit.objective import Target, encode, hard_mse, srgb  # noqa: E402
 from fit.solve import fit, kernel_scale_candidates  # noqa: E402
-from hdao_diff import Effects  # noqa: E402
+from hdao_diff import Effects, ParameterError  # noqa: E402
 from tests.helpers import scenes  # noqa: E402
 
 pytestmark = pytest.mark.slow  # fits
@@ -118,6 +119,17 @@ def test_intensity_scorer_equals_a_call_per_intensity(normals, loss):
         r[:, ii] = inten
         np.testing.assert_allclose(got[:, m], plain(r), rtol=1e-5, atol=1e-9)
     assert np.ptp(got, axis=1).min() > 1e-4  # the intensities matter: not one value repeated
+
+
+@pytest.mark.parametrize("loss", LOSSES)
+def test_every_loss_has_an_increasing_transfer(loss):
+    x = np.linspace(0.0, 1.0, 11)
+    assert np.all(np.diff(np.asarray(encode(x, loss, np))) > 0)
+
+
+def test_a_loss_without_a_transfer_is_refused():
+    with pytest.raises(ParameterError, match="loss: no transfer defined for 'l1'"):
+        encode(np.zeros(3), "l1", np)
 
 
 def test_srgb_loss():
