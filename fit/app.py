@@ -29,7 +29,14 @@ from .objective import (
     target_from_gbuffer,
 )
 from .pixel_sample import estimate_mean, sample_pixels
-from .report import evaluate, save_report_png, stderr_row, table
+from .report import (
+    evaluate,
+    panel_shape,
+    panel_sizes,
+    save_report_png,
+    stderr_row,
+    table,
+)
 from .solve import FitResult, fit_many, kernel_scale_candidates, peak_bytes
 
 
@@ -93,6 +100,7 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
     sample the fit will use (`sample_pixels` of its counted pixels, `pixel_seed`), through the
     cache's sparse store, here or task by task on Ray (`fit.cluster.render_samples`)."""
     from .cluster import RenderKey, render_samples, render_views, run_record
+    from .groundtruth import PixelBudget
     from .scenes import get_scene
 
     scenes = [get_scene(n, views=views) for n in names]
@@ -102,8 +110,8 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
         renders = ((gb, None) for gb in render_views(keys, cache, engine=engine,
                                                      progress=progress))
     else:
-        renders = iter(render_samples(keys, cache, budget=pixels, sample_seed=pixel_seed,
-                                      drawable=_counted, engine=engine, progress=progress))
+        budget = PixelBudget(pixels, pixel_seed, drawable=_counted)
+        renders = iter(render_samples(keys, cache, budget, engine=engine, progress=progress))
     problems = []
     for scene in scenes:
         effects = scene_effects(scene)
@@ -402,17 +410,31 @@ class _Report:
 
 
 def _evaluate(p: ViewGroup, views: Sequence[Target], params, ks, q):
-    """(hard AO images, metrics, sample estimates or None) of one parameter set: the metrics
-    over every counted pixel where the reference covers them all, else the mse keys are the
-    sample's estimates (and there is no SSIM); the estimates whenever the fit ran on samples."""
-    images, m = evaluate(p.targets, params, ks, q)
+    """(report panels, metrics, sample estimates or None) of one parameter set: the metrics
+    over every counted pixel where the reference covers them all (SSIM at the panels' size),
+    else the mse keys are the sample's estimates (and there is no SSIM); the estimates
+    whenever the fit ran on samples."""
+    covered = all(covers_image(t) for t in p.targets)
+    panels, m = evaluate(p.targets, params, ks, q, panels=True, scored=covered)
     if all(t.pixels is None for t in views):
-        return images, m, None
+        return panels, m, None
     est = sample_mse(views, p.samples, params, ks, q)
-    if not all(covers_image(t) for t in p.targets):
+    if not covered:
         m = {"mse": est["mse"], "mse_srgb": est["mse_srgb"],
              "psnr": 10.0 * math.log10(1.0 / est["mse"]) if est["mse"] > 0 else math.inf}
-    return images, m, est
+    return panels, m, est
+
+
+def _metric_record(p: ViewGroup, s: _Scores) -> dict[str, Any]:
+    """At what size the report's metrics were taken (run.json, params.json's report): the
+    MSE and PSNR over the full image, SSIM (where there is one) per view at its report
+    panel's size, [W, H]."""
+    out: dict[str, Any] = {"mse_resolution": [[int(t.shape[1]), int(t.shape[0])]
+                                              for t in p.targets]}
+    if "ssim" in s.m_f:
+        out["ssim_resolution"] = [[int(panel_shape(t.shape)[1]), int(panel_shape(t.shape)[0])]
+                                  for t in p.targets]
+    return out
 
 
 def _pixel_record(p: ViewGroup, budget: int | None, seed: int) -> dict[str, Any]:
@@ -490,7 +512,7 @@ def _params_json(p: ViewGroup, r: FitResult, s: _Scores, pixels: dict[str, Any])
                       evaluations_grid=s.grid.evaluations,
                       seconds_grid=s.grid.seconds)
     # mse_sample_fitted, mse_sample_fitted_se, mse_srgb_sample_fitted, ...
-    params["report"] = {**pixels, **{
+    params["report"] = {**pixels, **_metric_record(p, s), **{
         f"{k.removesuffix('_se')}_sample_{method}{'_se' if k.endswith('_se') else ''}": v
         for method, e in s.estimates.items() if e is not None for k, v in e.items()}}
     return params
@@ -511,6 +533,7 @@ def _outputs(p: ViewGroup, r: FitResult, s: _Scores, params, hlsl, pixels, *, ou
         "stages": [vars(st) for st in r.stages], "mse_views_fitted": r.mse_views,
         "renders": list(p.renders),
         "pixels": {**pixels, "views": [sm.record() for sm in p.samples]},
+        "metrics": _metric_record(p, s),
         "seconds_total": time.perf_counter() - t_start,
     }
     title = (f"HDAO fit: {', '.join(p.scenes)}  quality {r.quality}  "
@@ -552,6 +575,10 @@ def _lines(p: ViewGroup, r: FitResult, s: _Scores, hlsl, pixels, *, out, candida
                      f"{pixels['pixels_fitted']} of {pixels['pixels_total']} pixels (seed "
                      f"{pixel_seed}); hard MSE on the sample {on}; the MSE above is the "
                      f"{'full image' if pixels['mse_of'] == 'image' else 'sample estimate'}")
+    sizes = panel_sizes(p.targets) if "ssim" in m_f else ""
+    if sizes:
+        lines.insert(2, f"SSIM at the report panels' size, area-averaged ({sizes}); MSE and "
+                     "PSNR over the full image")
     return lines
 
 

@@ -305,8 +305,8 @@ def _render(args: argparse.Namespace) -> None:
             gbs = render_views(keys, args.out, engine=engine, force=args.force,
                                progress=progress)
         else:
-            pairs = render_samples(keys, args.out, budget=args.pixels,
-                                   sample_seed=args.pixel_seed, engine=engine, force=args.force,
+            budget = groundtruth.PixelBudget(args.pixels, args.pixel_seed)
+            pairs = render_samples(keys, args.out, budget, engine=engine, force=args.force,
                                    progress=progress)
             gbs, samples = [g for g, _ in pairs], [s.record() for _, s in pairs]
     _signals.stage("report")

@@ -383,16 +383,14 @@ def _trace_missing(engine: Engine, variant: str, requests: Sequence[RenderKey],
 def render_samples(
     requests: Sequence[RenderKey],
     cache_dir: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    budget: Any,
     *,
-    budget: int | None,
-    sample_seed: int = 0,
-    drawable: Any = None,
     engine: Engine | None = None,
     force: bool = False,
     progress: bool | None = None,
 ) -> list[tuple[Any, Any]]:
-    """Every request under a pixel budget through the cache, in order:
-    ``fit.groundtruth.render_sample`` of each (``budget``, ``sample_seed``, ``drawable``), here
+    """Every request under a pixel budget (a ``fit.groundtruth.PixelBudget``) through the
+    cache, in order: ``fit.groundtruth.render_sample`` of each, here
     (``engine=None``) or with its renders as Ray tasks: one per view whose G-buffer the cache
     lacks, then one per view whose sample has pixels without AO (those pixels alone). The
     driver stores each result as it finishes, so the caches, samples and AO are the ones the
@@ -404,8 +402,7 @@ def render_samples(
     pairs = list(zip(requests, dirs, strict=True))
     if engine is None:
         _signals.stage("render")
-        return [groundtruth.render_sample(r, d, budget=budget, sample_seed=sample_seed,
-                                          drawable=drawable, force=force, progress=progress)
+        return [groundtruth.render_sample(r, d, budget, force=force, progress=progress)
                 for r, d in pairs]
     variant = _mitsuba.variant()
     gbs = [None if force else groundtruth.load_render(r, d) for r, d in pairs]
@@ -414,8 +411,7 @@ def render_samples(
                           [(requests[i], variant) for i in rendered], "G-buffers (Ray)",
                           progress):
         gbs[i] = groundtruth.keep_traced(gb, requests[i], dirs[i], fresh=True)
-    samples = [groundtruth.draw_sample(r, gb, budget, sample_seed, drawable=drawable)
-               for (r, _), gb in zip(pairs, gbs, strict=True)]
+    samples = [budget.draw(r, gb) for r, gb in zip(requests, gbs, strict=True)]
     missing = {i: groundtruth.missing_ao(gb, s)
                for i, (gb, s) in enumerate(zip(gbs, samples, strict=True))}
     _trace_missing(engine, variant, requests, dirs, gbs, missing, rendered, progress)

@@ -25,7 +25,8 @@ at the sample's pixels (the G-buffer stays whole) and keeps them in a sparse sto
 later, larger sample grows by its missing pixels alone; the rays depend only on their pixel, so
 the AO there equals a full render's exactly. :func:`render_sample` does the whole round for a
 budget: the G-buffer, the sample of its valid, unmasked pixels (:func:`sample_view`), the AO.
-Its steps (:func:`load_render`, :func:`draw_sample`, :func:`missing_ao`, :func:`keep_traced`)
+Its steps (:func:`load_render`, :meth:`PixelBudget.draw`, :func:`missing_ao`,
+:func:`keep_traced`)
 are what ``fit.cluster.render_samples`` runs with the tracing on Ray workers.
 """
 
@@ -34,6 +35,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -65,9 +67,9 @@ __all__ = [
     "RENDERER_VERSION",
     "SIDECAR_INPUTS",
     "GBuffer",
+    "PixelBudget",
     "RenderKey",
     "cache_paths",
-    "draw_sample",
     "encode_exr",
     "expected_channels",
     "keep_traced",
@@ -219,38 +221,44 @@ def sample_view(
     return sample_pixels(drawable, budget, seed, segment=segment)
 
 
-def draw_sample(
-    key: RenderKey, gbuffer: GBuffer, budget: int | None, seed: int = 0, *,
-    segment: int = DEFAULT_SEGMENT, drawable: Drawable | None = None,
-) -> PixelSample:
-    """The sample of ``budget`` pixels of ``key``'s view with ``seed``: of ``drawable(key,
-    gbuffer)`` (:data:`Drawable`), or of the valid, unmasked pixels (:func:`sample_view`)."""
-    if drawable is None:
-        return sample_view(gbuffer, budget, seed, segment=segment)
-    return sample_pixels(drawable(key, gbuffer), budget, seed, segment=segment)
+@dataclass(frozen=True)
+class PixelBudget:
+    """How a view's pixel sample is drawn: ``pixels`` of its drawable pixels (``None``: all),
+    seeded by ``seed``, in row segments of ``segment`` (:func:`fit.pixel_sample.sample_pixels`);
+    ``drawable(key, gbuffer)`` (:data:`Drawable`) gives the pixels that may be drawn, by default
+    the valid, unmasked ones (:func:`sample_view`)."""
+
+    pixels: int | None
+    seed: int = 0
+    segment: int = DEFAULT_SEGMENT
+    drawable: Drawable | None = None
+
+    def draw(self, key: RenderKey, gbuffer: GBuffer) -> PixelSample:
+        """The sample of ``key``'s view, from its G-buffer (AO not needed)."""
+        if self.drawable is None:
+            return sample_view(gbuffer, self.pixels, self.seed, segment=self.segment)
+        return sample_pixels(self.drawable(key, gbuffer), self.pixels, self.seed,
+                             segment=self.segment)
 
 
 def render_sample(
     key: RenderKey,
     cache_dir: str | os.PathLike[str] = "out",
+    budget: PixelBudget = PixelBudget(None),
     *,
-    budget: int | None,
-    sample_seed: int = 0,
-    segment: int = DEFAULT_SEGMENT,
-    drawable: Drawable | None = None,
     force: bool = False,
     progress: bool | None = None,
 ) -> tuple[GBuffer, PixelSample]:
-    """Ground truth of ``key`` under a pixel budget: the whole G-buffer, a sample of ``budget``
-    drawable pixels (:func:`draw_sample` with ``sample_seed``; by default the valid, unmasked
-    ones) and AO traced there, all through the cache (:func:`render_cached`: what a store holds
-    is reused, a larger budget traces only the pixels it adds). ``budget=None`` samples every
-    drawable pixel. Returns the G-buffer (AO NaN at the valid pixels not traced) and the
-    sample; ``meta["render_seconds"]`` covers both steps."""
+    """Ground truth of ``key`` under a pixel budget: the whole G-buffer, the sample
+    ``budget.draw`` takes of it (:class:`PixelBudget`; the default samples every valid, unmasked
+    pixel) and AO traced there, all through the cache (:func:`render_cached`: what a store holds
+    is reused, a larger budget traces only the pixels it adds). Returns the G-buffer (AO NaN at
+    the valid pixels not traced) and the sample; ``meta["render_seconds"]`` covers both
+    steps."""
     t0 = time.perf_counter()
     kw = dict(cache_dir=cache_dir, progress=progress)
     base = render_cached(key, force=force, pixels=np.array([], np.int64), **kw)
-    sample = draw_sample(key, base, budget, sample_seed, segment=segment, drawable=drawable)
+    sample = budget.draw(key, base)
     gb = render_cached(key, pixels=sample, **kw)
     gb.meta["render_seconds"] = round(time.perf_counter() - t0, 3)
     gb.meta["ao_traced"] += base.meta["ao_traced"]

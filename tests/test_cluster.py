@@ -100,15 +100,15 @@ def test_a_budgeted_render_on_the_cluster_equals_the_in_process_one(address, tmp
 
     scene = get_scene("terrain", views=2)
     keys = _requests(scene, 2)
-    here = cluster.render_samples(keys, tmp_path / "here", budget=40, sample_seed=3)
+    here = cluster.render_samples(keys, tmp_path / "here", gt.PixelBudget(40, 3))
     there = tmp_path / "there"
     assert render_main([*BUDGET_ARGS, "--pixels", "40", "--out", str(there),
                         "--ray", address]) == 0
     run = json.loads((there / "run.json").read_text())
     with cluster.connect(address) as engine:
         nodes = {n["NodeID"] for n in ray.nodes()}
-        again = cluster.render_samples(keys, there, budget=40, sample_seed=3, engine=engine)
-        grown = cluster.render_samples(keys, there, budget=80, sample_seed=3, engine=engine)
+        again = cluster.render_samples(keys, there, gt.PixelBudget(40, 3), engine=engine)
+        grown = cluster.render_samples(keys, there, gt.PixelBudget(80, 3), engine=engine)
         full = cluster.render_views(keys, there, engine=engine)
     for k, (a, s), (b, t), (g, u), f, rec in zip(keys, here, again, grown, full, run["renders"],
                                                 strict=True):

@@ -331,16 +331,16 @@ def test_render_sample_draws_unmasked_pixels_and_grows(tmp_path, monkeypatch):
     drawable = (full.valid > 0) & (full.mask > 0)
     assert 100 < drawable.sum() < (full.valid > 0).sum()
     rays = RayCounter(monkeypatch)
-    gb, s = gt.render_sample(key, tmp_path, budget=150, sample_seed=2)
+    gb, s = gt.render_sample(key, tmp_path, gt.PixelBudget(150, 2))
     assert drawable.reshape(-1)[s.pixels].all() and len(s) == 150
     assert rays.take() == 150 * 8 and gb.meta["ao_traced"] == 150
     np.testing.assert_array_equal(s.pixels, sample_pixels(drawable, 150, 2).pixels)
     np.testing.assert_array_equal(s.take(gb.ao), s.take(full.ao))
     np.testing.assert_array_equal(gb.z, full.z)
-    gb2, s2 = gt.render_sample(key, tmp_path, budget=300, sample_seed=2)
+    gb2, s2 = gt.render_sample(key, tmp_path, gt.PixelBudget(300, 2))
     assert rays.take() == 150 * 8 and gb2.meta["ao_traced"] == 150  # the added pixels only
     np.testing.assert_array_equal(s2.take(gb2.ao_var), s2.take(full.ao_var))
-    gb3, _ = gt.render_sample(key, tmp_path, budget=300, sample_seed=2)
+    gb3, _ = gt.render_sample(key, tmp_path, gt.PixelBudget(300, 2))
     assert gb3.meta["cached"] and rays.take() == 0
 
 
@@ -360,5 +360,5 @@ def test_render_cli_traces_the_sample_and_records_it(tmp_path):
     assert run["renders"][0]["ao_traced"] == 200
     key = gt.RenderKey(get_scene("crevices"), 0, (48, 48), 8)
     full = gt.render(key)
-    gb, sample = gt.render_sample(key, tmp_path, budget=500, progress=False)
+    gb, sample = gt.render_sample(key, tmp_path, gt.PixelBudget(500), progress=False)
     np.testing.assert_array_equal(gb.ao.ravel()[sample.pixels], full.ao.ravel()[sample.pixels])
