@@ -22,15 +22,25 @@ from tests.helpers import scenes
 SPEC_TEXT = (Path(__file__).parent / "helpers" / "spec_tables.md").read_text(encoding="utf-8")
 #: "ring | offsets" rows of the rings table
 SPEC_RINGS = [t.strip() for _, t in
-              re.findall(r"^\| ([1-4]) \| ((?:\(-?\d+,-?\d+\) ?)+)\|$", SPEC_TEXT, re.M)]
+              re.findall(r"^\| (\d+) \| ((?:\(-?\d+,-?\d+\) ?)+)\|$", SPEC_TEXT, re.M)]
 #: "ring | offset | four weights" rows of the weights table
 SPEC_WEIGHTS = "\n".join(
     " | ".join(r)
-    for r in re.findall(r"^\| ([1-4]) \| (\(-?\d+,-?\d+\)) \| ([\d. ]+) \|$", SPEC_TEXT, re.M)
+    for r in re.findall(r"^\| (\d+) \| (\(-?\d+,-?\d+\)) \| ([\d. ]+) \|$", SPEC_TEXT, re.M)
 )
-SPEC_TOTALS = tuple(float(t) for t in re.search(
-    r"gathers used: ([\d.]+), ([\d.]+),\s+([\d.]+), ([\d.]+) for quality", SPEC_TEXT).groups())
-RING_F = (1.0, 1.2, 1.3, 1.4)
+
+
+def _numbers(pattern: str) -> tuple[float, ...]:
+    """The comma-separated numbers of the excerpt's one sentence `pattern` matches."""
+    return tuple(float(v) for v in re.search(pattern, SPEC_TEXT).group(1).split(","))
+
+
+SPEC_TOTALS = _numbers(r"gathers used: ([\d., \n]+?) for quality")
+#: Per ring, f of its weights f / |lane offset|.
+RING_F = _numbers(r"with f = ([\d., \n]+?) for rings")
+#: Per quality, the gathers and twin pairs the excerpt's prose counts.
+SPEC_GATHERS = _numbers(r"means ([\d, ]+?) gathers")
+SPEC_PAIRS = _numbers(r"i\.e\. ([\d, ]+?) twin pairs")
 
 
 def _parse_offsets(text: str) -> list[tuple[int, int]]:
@@ -43,11 +53,11 @@ def _parse_offsets(text: str) -> list[tuple[int, int]]:
 
 def test_rings_match_spec():
     assert [list(r) for r in _pattern.RINGS] == [_parse_offsets(t) for t in SPEC_RINGS]
-    assert [len(r) for r in _pattern.RINGS] == [2, 4, 6, 8]
-    # cumulative: 2, 6, 12, 20 gathers, i.e. 8, 24, 48, 80 twin pairs
+    # cumulative: the prose's gathers and twin pairs per quality
     assert _pattern.QUALITIES == tuple(range(1, len(_pattern.RINGS) + 1))
-    for q, pairs in zip(_pattern.QUALITIES, (8, 24, 48, 80), strict=True):
-        assert len(ref.lane_samples(q, (1.0, 1.0))) == pairs
+    for q, gathers, pairs in zip(_pattern.QUALITIES, SPEC_GATHERS, SPEC_PAIRS, strict=True):
+        assert sum(len(r) for r in _pattern.RINGS[:q]) == gathers
+        assert len(ref.lane_samples(q, (1.0, 1.0))) == pairs == 4 * gathers
 
 
 def test_lanes_and_normal_pairs_match_spec():
@@ -62,21 +72,22 @@ def test_lanes_and_normal_pairs_match_spec():
 
 
 def test_spec_tables_parse_whole():
-    """The excerpt parses into the whole pattern: 4 rings of 2, 4, 6, 8 gathers, one weights
-    row per gather in ring order, and four increasing totals."""
+    """The excerpt parses into the whole pattern: rings numbered 1, 2, ... as many as the
+    prose counts (and as many f's), one weights row per gather in ring order, and increasing
+    totals, one per ring."""
     rings = [_parse_offsets(t) for t in SPEC_RINGS]
-    assert [len(r) for r in rings] == [2, 4, 6, 8]
+    assert len(rings) == len(SPEC_GATHERS) == len(RING_F) >= 4
     rows = [r.split(" | ") for r in SPEC_WEIGHTS.splitlines()]
     assert [(int(q), _parse_offsets(o)[0]) for q, o, _ in rows] == [
         (q + 1, o) for q, ring in enumerate(rings) for o in ring
     ]
     assert all(len(w.split()) == 4 for _, _, w in rows)
-    assert len(SPEC_TOTALS) == 4 and list(SPEC_TOTALS) == sorted(SPEC_TOTALS)
+    assert len(SPEC_TOTALS) == len(rings) and list(SPEC_TOTALS) == sorted(SPEC_TOTALS)
 
 
 def test_weights_match_spec_table():
     rows = [line.split("|") for line in SPEC_WEIGHTS.strip().splitlines()]
-    for ring in range(4):
+    for ring in range(len(_pattern.RINGS)):
         spec_rows = [r for r in rows if int(r[0]) == ring + 1]
         assert len(spec_rows) == len(_pattern.WEIGHTS[ring])
         for (offset, w), r in zip(
@@ -87,7 +98,7 @@ def test_weights_match_spec_table():
 
 
 def test_weights_are_f_over_lane_distance():
-    for ring in range(4):
+    for ring in range(len(_pattern.RINGS)):
         for (ox, oy), ws in zip(_pattern.RINGS[ring], _pattern.WEIGHTS[ring], strict=True):
             for (lx, ly), w in zip(_pattern.LANES, ws, strict=True):
                 assert w == pytest.approx(RING_F[ring] / math.hypot(ox + lx, oy + ly), abs=1e-4)
@@ -97,7 +108,7 @@ def test_totals_are_sums_of_weights():
     assert tuple(_pattern.TOTAL_WEIGHTS) == SPEC_TOTALS
     running = 0.0
     running_unrounded = 0.0
-    for q in range(4):
+    for q in range(len(_pattern.RINGS)):
         running += sum(sum(ws) for ws in _pattern.WEIGHTS[q])
         running_unrounded += sum(
             RING_F[q] / math.hypot(ox + lx, oy + ly)

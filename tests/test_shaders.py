@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from hdao_diff import rescale_kernel_scale
-from hdao_diff._pattern import LANES, NORMAL_PAIRS, recipe
+from hdao_diff._pattern import LANES, NORMAL_PAIRS, QUALITIES, recipe
 from hdao_diff.shaders import (
     SHADER_FILES,
     NoAdapterError,
@@ -116,11 +116,11 @@ PIPELINES = [(lang, "fragment" if (k + li) % 2 == 0 else "compute", k)
 
 
 def _cases(pipeline: int):
-    """The cases one pipeline runs: qualities 1..4, with scenes, scales and parameters
+    """The cases one pipeline runs: every quality level, with scenes, scales and parameters
     rotating over the pipelines so that pairs of them meet."""
-    for c in range(4):
-        yield (c + 1, SCENES[(pipeline + c) % len(SCENES)],
-               SCALES[(2 * pipeline + c) % len(SCALES)], PARAMS[(pipeline + 2 * c) % 4])
+    for c, quality in enumerate(QUALITIES):
+        yield (quality, SCENES[(pipeline + c) % len(SCENES)],
+               SCALES[(2 * pipeline + c) % len(SCALES)], PARAMS[(pipeline + 2 * c) % len(PARAMS)])
 
 
 def _params_json(p: dict, quality: int, scale, fitted_at, shape, normals: bool) -> dict:
