@@ -27,18 +27,22 @@ import os
 import socket
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import _signals
 from ._cache import RenderKey
 
+if TYPE_CHECKING:
+    from ._gbuffer import GBuffer
+    from .groundtruth import PixelBudget
+    from .pixel_sample import PixelSample
+
 __all__ = [
     "ClusterError",
     "Engine",
     "RenderKey",
-    "RenderRequest",
     "connect",
     "parse_address",
     "render_samples",
@@ -216,9 +220,6 @@ def connect(address: str | None) -> Iterator[Engine | None]:
 
 
 # ------------------------------------------------------------------------------- renders
-#: One (scene, view) render request: the inputs of :func:`fit.groundtruth.render`.
-RenderRequest = RenderKey
-
 _NO_PIXELS = np.array([], np.int64)
 
 
@@ -254,7 +255,7 @@ def _render_task(key: RenderKey, variant: str) -> tuple[bytes, dict[str, Any]]:
     return encode_exr(gb), gb.meta
 
 
-def _gbuffer_task(key: RenderKey, variant: str) -> Any:
+def _gbuffer_task(key: RenderKey, variant: str) -> GBuffer:
     """A worker's G-buffer without AO (AO NaN at every valid pixel), with the node it ran on;
     the driver keeps it as the view's sparse store."""
     from ._render import render
@@ -313,7 +314,7 @@ def render_views(
     engine: Engine | None = None,
     force: bool = False,
     progress: bool | None = None,
-) -> list[Any]:
+) -> list[GBuffer]:
     """Every request through the cache, in order: reused when the cache holds it, else
     rendered here (``engine=None``) or as one Ray task each, stored as each one finishes. A
     view with a sparse store (a pixel budget's) is completed: only its pixels without AO are
@@ -383,19 +384,19 @@ def _trace_missing(engine: Engine, variant: str, requests: Sequence[RenderKey],
 def render_samples(
     requests: Sequence[RenderKey],
     cache_dir: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
-    budget: Any,
+    budget: PixelBudget,
     *,
     engine: Engine | None = None,
     force: bool = False,
     progress: bool | None = None,
-) -> list[tuple[Any, Any]]:
-    """Every request under a pixel budget (a ``fit.groundtruth.PixelBudget``) through the
-    cache, in order: ``fit.groundtruth.render_sample`` of each, here
-    (``engine=None``) or with its renders as Ray tasks: one per view whose G-buffer the cache
-    lacks, then one per view whose sample has pixels without AO (those pixels alone). The
-    driver stores each result as it finishes, so the caches, samples and AO are the ones the
-    in-process round gives. Returns ``(G-buffer, sample)`` per request; each ``meta`` has
-    ``cached``, ``node`` and ``ao_traced``."""
+) -> list[tuple[GBuffer, PixelSample]]:
+    """Every request under a pixel ``budget`` (``fit.groundtruth.PixelBudget``) through the
+    cache, in order: ``fit.groundtruth.render_sample`` of each, here (``engine=None``) or with
+    its renders as Ray tasks: one per view whose G-buffer the cache lacks, then one per view
+    whose sample has pixels without AO (those pixels alone). The driver stores each result as
+    it finishes, so the caches, samples and AO are the ones the in-process round gives.
+    Returns ``(G-buffer, sample)`` per request; each ``meta`` has ``cached``, ``node`` and
+    ``ao_traced``."""
     from . import _mitsuba, groundtruth
 
     dirs = _dirs(cache_dir, len(requests))

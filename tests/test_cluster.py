@@ -55,7 +55,7 @@ def address():
 
 
 def _requests(scene, views, resolution=(32, 32), spp=16):
-    return [cluster.RenderRequest(scene, v, resolution, spp, None, 0) for v in range(views)]
+    return [cluster.RenderKey(scene, v, resolution, spp, None, 0) for v in range(views)]
 
 
 def _render_tasks() -> list[psutil.Process]:
