@@ -26,8 +26,8 @@ later, larger sample grows by its missing pixels alone; the rays depend only on 
 the AO there equals a full render's exactly. :func:`render_sample` does the whole round for a
 budget: the G-buffer, the sample of its valid, unmasked pixels (:func:`sample_view`), the AO.
 Its steps (:func:`load_render`, :meth:`PixelBudget.draw`, :func:`missing_ao`,
-:func:`keep_traced`)
-are what ``fit.cluster.render_samples`` runs with the tracing on Ray workers.
+:func:`keep_traced`) are what ``fit.cluster.render_samples`` runs with the tracing on Ray
+workers.
 """
 
 from __future__ import annotations
