@@ -7,7 +7,7 @@ pattern's tables in `hdao_diff.pattern`.
 """
 
 from ._atomic import atomic_path
-from ._dispatch import KERNELS, KernelUnavailableError, kernel_info
+from ._dispatch import KERNELS, KernelUnavailableError, kernel_info, release_native_scratch
 from ._effects import Effects
 from ._errors import DTypeError, HDAOError, NonFiniteError, ParameterError, ShapeError
 from ._params import (
@@ -56,6 +56,7 @@ __all__ = [
     "default_kernel_scale",
     "from_unconstrained",
     "kernel_info",
+    "release_native_scratch",
     "load_params",
     "rescale_kernel_scale",
     "save_params",

@@ -95,9 +95,23 @@ def native_status() -> dict[str, Any]:
         "isa": lib.hdao_isa().decode(),
         "threads": int(lib.hdao_default_threads()),
         "xla_ffi": hasattr(lib, "hdao_ffi_forward_f32"),  # the JAX binding's handlers
+        "scratch_kept_bytes": int(lib.hdao_scratch_kept()),
         "threads_from": ("HDAO_NUM_THREADS" if os.environ.get("HDAO_NUM_THREADS")
                          else "the machine's cores (torch calls pass torch.get_num_threads())"),
     }
+
+
+def release_native_scratch() -> None:
+    """Free the scratch memory the native kernel keeps between calls (large blocks of its
+    recent calls, reused by calls of a similar size: at most 16 blocks, 2 GiB;
+    ``kernel_info()["native"]["scratch_kept_bytes"]`` says how much). A no-op when the library
+    did not load."""
+    try:
+        lib, _ = _load()
+    except ParameterError:
+        return
+    if lib is not None:
+        lib.hdao_scratch_release()
 
 
 def kernel_info(kernel: str | None = None) -> dict[str, Any]:

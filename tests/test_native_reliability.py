@@ -298,3 +298,36 @@ def test_nan_is_never_silent():
     cfg = nat.config(recipe(2, (1.0, 1.0)), 6, 7, soft=True)
     ao = nat.forward(cfg, z[None], nat.params_vector(*PARAMS, 0.3))
     assert np.isfinite(ao).all() and ao[0, 3, 3] == 1.0
+
+
+def test_kept_scratch_never_changes_results():
+    """The kernel keeps large scratch blocks between calls and hands them to later calls with
+    an earlier call's contents: results are bit for bit those of fresh memory, and
+    `release_native_scratch` frees what is kept."""
+    from hdao_diff import kernel_info, release_native_scratch
+
+    h, w = 240, 320  # planes above the size the kernel starts keeping
+    cfg = nat.config(recipe(4, (2.0, 2.0)), h, w, normals=True, soft=True)
+    p = nat.params_vector(*PARAMS, 0.3)[None]
+    px = np.sort(np.random.default_rng(3).choice(h * w, 4000, replace=False))
+
+    def run(seed):
+        z, n = _scene(h, w, seed=seed)
+        g = np.random.default_rng(seed).standard_normal((1, h * w))
+        outs = [nat.forward(cfg, z[None], p, normals=n[None]),
+                *nat.vjp(cfg, z[None], p, g.reshape(1, h, w), normals=n[None]),
+                nat.forward(cfg, z[None], p, normals=n[None], pixels=px),
+                *nat.vjp(cfg, z[None], p, g[:, px], normals=n[None], pixels=px)]
+        return [np.asarray(o).copy() for o in outs]
+
+    kept = lambda: kernel_info()["native"]["scratch_kept_bytes"]
+    release_native_scratch()
+    assert kept() == 0
+    fresh = run(1)
+    assert kept() > 0
+    run(2)  # leaves other contents in the kept blocks
+    again = run(1)
+    for a, b in zip(fresh, again, strict=True):
+        np.testing.assert_array_equal(a, b)
+    release_native_scratch()
+    assert kept() == 0

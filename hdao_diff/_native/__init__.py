@@ -111,6 +111,10 @@ def _prototypes(lib: ctypes.CDLL) -> None:
     lib.hdao_check_environment.argtypes = []
     lib.hdao_kernel_constants.restype = _I32
     lib.hdao_kernel_constants.argtypes = [_I32, _P, _I32]
+    lib.hdao_scratch_kept.restype = _I64
+    lib.hdao_scratch_kept.argtypes = []
+    lib.hdao_scratch_release.restype = None
+    lib.hdao_scratch_release.argtypes = []
     for t in ("f32", "f64"):
         f = getattr(lib, f"hdao_forward_{t}")
         f.restype, f.argtypes = _I32, [cfg, _I64, Strides, _P, _P, _P, _P, _P]

@@ -1,6 +1,7 @@
 // Internal interface between the C API (api.cc), the thread pool (pool.cc) and the per-ISA
 // copies of the kernel (kernel.cc compiled once per instruction set). Not installed, not public.
 #pragma once
+#include <stddef.h>
 #include <stdint.h>
 
 #include "hdao_native.h"
@@ -19,6 +20,11 @@ constexpr int kMaxThreads = 4096;
 int env_threads(const char** why);
 // HDAO_NUM_THREADS when valid, else the machine's cores (at most kMaxThreads).
 int default_threads();
+
+// A call's scratch memory (scratch.cc): like malloc / free (contents undefined), but large
+// blocks are kept for the next call of a similar size.
+void* scratch_alloc(size_t bytes);
+void scratch_free(void* p);
 
 // The kernel copies' status codes (0 ok); api.cc turns them into messages and hdao_status.
 enum Status : int32_t {

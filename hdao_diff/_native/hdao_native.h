@@ -155,6 +155,11 @@ void hdao_exp_f64(const double* x, double* y, int64_t n);
 // kernel_constants.h). Writes at most n; returns how many there are (0 for another size).
 int32_t hdao_kernel_constants(int32_t bytes, double* out, int32_t n);
 
+// The scratch memory kept for later calls (large blocks of recent calls), in bytes, and its
+// release. Kept blocks are reused by calls of a similar size; their contents never matter.
+int64_t hdao_scratch_kept(void);
+void hdao_scratch_release(void);
+
 #ifdef __cplusplus
 }
 #endif

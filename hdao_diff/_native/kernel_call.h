@@ -298,9 +298,9 @@ struct Setup {
   int64_t* row_start = nullptr;
   ~Setup() {
     free(samples);
-    free(planes);
-    free(scratch);
-    free(parts);
+    scratch_free(planes);
+    scratch_free(scratch);
+    scratch_free(parts);
     free(windows);
     free(row_start);
   }
@@ -349,6 +349,28 @@ template <class T> HDAO_INLINE RowWindows row_windows(const Call<T>& call, int i
   return {call.windows + call.row_start[i], call.windows + call.row_start[i + 1]};
 }
 
+// Prefetches the texels one sample reads for row i's windows (`src` rows i + dy and i - dy at
+// the windows' columns + dx and - dx): a pixel subset's windows lie far
+// apart, so their reads miss the cache where the whole image's stream. Changes no result.
+template <class T>
+HDAO_INLINE void prefetch_sample(const Call<T>& call, const T* src, int i, int dx, int dy) {
+#if defined(__GNUC__) && !defined(__CUDACC__)
+  if (i < 0 || i >= call.H) return;
+  const int64_t W = call.W;
+  const T* ra = src + clamp_index((int64_t)i + dy, call.H) * W;
+  const T* rb = src + clamp_index((int64_t)i - dy, call.H) * W;
+  for (const Window& win : row_windows(call, i)) {
+    const int64_t lo = win.cols.lo, hi = win.cols.hi - 1;
+    __builtin_prefetch(ra + clamp_index(lo + dx, W));
+    __builtin_prefetch(ra + clamp_index(hi + dx, W));
+    __builtin_prefetch(rb + clamp_index(lo - dx, W));
+    __builtin_prefetch(rb + clamp_index(hi - dx, W));
+  }
+#else
+  (void)call, (void)src, (void)i, (void)dx, (void)dy;
+#endif
+}
+
 // Zeroes the evaluated pixels of rows [r0, r1) of a tile-shaped array (row i at (i - r0) * W).
 template <class T> void zero_tile(const Call<T>& call, T* a, int r0, int r1) {
   if (!call.subset) {
@@ -387,7 +409,7 @@ bool setup(Call<T>& call, Setup& su, const hdao_config* c, int n_threads, int64_
   call.n_tiles = (call.H + call.tile - 1) / call.tile;
   call.n_threads = (int)min_<int64_t>(n_threads, call.n_tiles);
   if (n_planes > 0) {
-    su.planes = malloc(sizeof(T) * (size_t)(n_planes * call.HW));
+    su.planes = scratch_alloc(sizeof(T) * (size_t)(n_planes * call.HW));
     if (!su.planes) return false;
   }
   call.tangent_rows = max_(tangent_rows, 1);
@@ -395,9 +417,10 @@ bool setup(Call<T>& call, Setup& su, const hdao_config* c, int n_threads, int64_
   for (int i = 0; i < call.n_samples; ++i)
     call.sample_reach = max_(call.sample_reach, max_(call.samples[i].dy, -call.samples[i].dy));
   call.slot_size = scratch_layout<T>(call, nullptr, nullptr);
-  su.scratch = malloc(sizeof(T) * (size_t)(call.slot_size * call.n_threads));
-  su.parts = (double*)calloc((size_t)(call.n_tiles * kParts), sizeof(double));
+  su.scratch = scratch_alloc(sizeof(T) * (size_t)(call.slot_size * call.n_threads));
+  su.parts = (double*)scratch_alloc(sizeof(double) * (size_t)(call.n_tiles * kParts));
   if (!su.scratch || !su.parts) return false;
+  memset(su.parts, 0, sizeof(double) * (size_t)(call.n_tiles * kParts));
   call.scratch = (T*)su.scratch;
   call.parts = su.parts;
   return set_windows(call, su, c);

@@ -41,6 +41,13 @@ HDAO_INLINE SampleRows<T> sample_rows(const Call<T>& call, int i, const Sample& 
   return o;
 }
 
+// The next sample's reads for row i's windows (a pixel subset's), on both paths with normals.
+template <class T>
+HDAO_INLINE void prefetch_next(const Call<T>& call, int i, const Sample& next, bool norm) {
+  prefetch_sample(call, call.z_plane, i, next.dx, next.dy);
+  if (norm) prefetch_sample(call, call.zn, i, next.dx, next.dy);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Values, row by row
 
@@ -77,6 +84,7 @@ void value_row(const Call<T>& call, int i, const Scratch<T>& R) {
   const T* nc = NORM ? call.zn + (int64_t)i * W : nullptr;
   for (int s = 0; s < call.n_samples; ++s) {
     const int dx = call.samples[s].dx;
+    if (call.subset && s + 1 < call.n_samples) prefetch_next(call, i, call.samples[s + 1], NORM);
     const SampleRows<T> q = sample_rows(call, i, call.samples[s]);
     for (const Window& win : rw)
       for_columns(q.c, W, win.cols, [&](auto clamp, int j0, int j1) {
@@ -144,6 +152,7 @@ void grad_row(const Call<T>& call, int i, const Sums<T>& S, const Scratch<T>& R,
   const T* znc = NORM ? call.zn + (int64_t)i * W : nullptr;
   for (int s = 0; s < call.n_samples; ++s) {
     const Sample& sm = call.samples[s];
+    if (call.subset && s + 1 < call.n_samples) prefetch_next(call, i, call.samples[s + 1], NORM);
     const SampleRows<T> q = sample_rows(call, i, sm);
     for (const Window& win : rw)
       for_columns(q.c, W, win.cols, [&](auto clamp, int j0, int j1) {
@@ -198,13 +207,15 @@ void reflect_exps(const Call<T>& call, const T* src, int dx, int dy, int r0, int
     for (int u = u0; u < u1; ++u) reflect_row(call, src, dx, dy, u, u0, {0, W}, R);
     return;
   }
-  for (int i = r0; i < r1; ++i)
+  for (int i = r0; i < r1; ++i) {
+    if (i + 1 < r1) prefetch_sample(call, src, i + 1, dx, dy);
     for (const Window& win : row_windows(call, i)) {
       reflect_row(call, src, dx, dy, i, u0, win.cols, R);
       const int64_t b = (int64_t)i - dy;
       const Cols cb = {max_(win.cols.lo - dx, 0), min_(win.cols.hi - dx, W)};
       if (b >= 0 && b < call.H) reflect_row(call, src, dx, dy, (int)b, u0, cb, R);
     }
+  }
 }
 
 // Rows [u0, u1) a sample's pass 1 covers for the tile [r0, r1): its rows and its B rows.
