@@ -30,7 +30,7 @@ from .objective import (
 )
 from .pixel_sample import estimate_mean, sample_pixels
 from .report import (
-    evaluate,
+    evaluate_sets,
     panel_shape,
     panel_sizes,
     save_report_png,
@@ -181,9 +181,11 @@ def run_fit(
     t0 = time.perf_counter()
     if ray is None or not per_scene:  # the fit runs here: will it fit, before any render
         w, h = parse_resolution(resolution)
-        counts = [len(get_scene(n, views=views).views) for n in scenes]
-        px = [[w * h] * c for c in counts] if per_scene else [[w * h] * sum(counts)]
-        check_memory(px, (h, w))
+        scored = w * h if pixels is None else min(pixels, w * h)
+        groups = [[(scored, w * h, _view_bytes(bool(sc.effects["normals"]),
+                                               bool(sc.effects["mask"])))] * len(sc.views)
+                  for sc in (get_scene(n, views=views) for n in scenes)]
+        check_memory(groups if per_scene else [sum(groups, [])], (h, w))
     with connect(ray) as engine:
         problems = scene_problems(scenes, resolution=resolution, spp=spp, radius=radius,
                                   seed=seed, views=views, cache=cache, weighting=weighting,
@@ -260,7 +262,10 @@ def fit_problems(
         check_fittable(p)
     fitted_on = [fit_views(p, pixels, pixel_seed) for p in problems]
     if engine is None or not per_scene:  # the fit runs in this process
-        check_memory([[_scored_pixels(t) for t in p.targets] for p in problems],
+        check_memory([[(_scored_pixels(v), int(np.prod(t.shape)),
+                        _view_bytes(t.normals is not None, t.mask is not None))
+                       for t, v in zip(p.targets, views, strict=True)]
+                      for p, views in zip(problems, fitted_on, strict=True)],
                      problems[0].targets[0].shape)
     width = problems[0].targets[0].shape[1]
     if kernel_scale is not None:
@@ -365,19 +370,53 @@ def _scored_pixels(t: Target) -> int:
     return int(np.size(sample)) if sample is not None else int(np.prod(t.shape))
 
 
-def check_memory(pixels: Sequence[Sequence[int]], shape: tuple[int, int]) -> None:
+#: The fitting process's own memory before any view: the interpreter, NumPy, JAX and XLA, and
+#: the fit's compiled functions.
+BASE_BYTES = 640 * 2**20
+#: Bytes per pixel of every view held, beyond its own arrays (`_view_bytes`), for the
+#: whole-image work over all of a fit's views at once: the depth-noise estimate's float64
+#: second differences of 1/z (two directions per view, kept, then joined and partitioned).
+SHARED_PIXEL_BYTES = 56
+#: Bytes per pixel of the whole-image work done one view at a time, on the largest view: the
+#: report's full-image hard evaluation, its AO and error (float32) and its float64 errors,
+#: linear and sRGB.
+VIEW_PIXEL_BYTES = 32
+
+
+def _view_bytes(normals: bool, mask: bool) -> int:
+    """Bytes per pixel of a view's whole arrays: depth, reference AO and weight (float32), and
+    its normals (3 float32) and mask (bool) where it has them."""
+    return 12 + 12 * normals + mask
+
+
+def fit_memory(views: Sequence[Sequence[tuple[int, int, int]]]) -> int:
+    """About the peak memory of a fit of problems whose views are each (scored pixels, whole
+    pixels, bytes per whole pixel of its arrays; per view, per problem): the process
+    (`BASE_BYTES`), the work on the scored pixels (`fit.solve.peak_bytes`: the pixel sample,
+    else the whole image) and the whole images, which a pixel budget leaves whole (the depth,
+    normals and mask every sampled pixel gathers from; the reference, for the report's
+    full-image errors): every view's arrays and shared work, and the largest view's own."""
+    flat = [v for problem in views for v in problem]
+    held = sum(whole * (own + SHARED_PIXEL_BYTES) for _, whole, own in flat)
+    largest = max((whole for _, whole, _ in flat), default=0)
+    return (BASE_BYTES + peak_bytes([[scored for scored, _, _ in p] for p in views]) + held
+            + VIEW_PIXEL_BYTES * largest)
+
+
+def check_memory(views: Sequence[Sequence[tuple[int, int, int]]],
+                 shape: tuple[int, int]) -> None:
     """Refuse, before anything is rendered or solved, a fit whose estimated peak memory
-    (`fit.solve.peak_bytes`, from the pixels each view scores) exceeds what this machine has
-    free. `shape` (H, W) is the views' size, for the message."""
-    need = peak_bytes(pixels)
+    (`fit_memory` of `views`) exceeds what this machine has free. `shape` (H, W) is the views'
+    size, for the message."""
+    need = fit_memory(views)
     free = available_memory()
     if need > free:
         h, w = shape
-        views = sum(len(v) for v in pixels)
+        n = sum(len(v) for v in views)
         raise ParameterError(
-            f"resolution: fitting {views} view(s) at {w}x{h} needs about {need / 2**30:.1f} GiB "
-            f"of memory, and {free / 2**30:.1f} GiB is available; fit at a lower --resolution "
-            "(the need grows with the pixel count) or fewer views"
+            f"resolution: fitting {n} view(s) at {w}x{h} needs about {need / 2**30:.1f} GiB "
+            f"of memory, and {free / 2**30:.1f} GiB is available; fit on a pixel sample "
+            "(--pixels N, or a smaller N), at a lower --resolution or with fewer views"
         )
 
 
@@ -409,20 +448,24 @@ class _Report:
     lines: list[str]
 
 
-def _evaluate(p: ViewGroup, views: Sequence[Target], params, ks, q):
-    """(report panels, metrics, sample estimates or None) of one parameter set: the metrics
-    over every counted pixel where the reference covers them all (SSIM at the panels' size),
-    else the mse keys are the sample's estimates (and there is no SSIM); the estimates
-    whenever the fit ran on samples."""
+def _evaluate(p: ViewGroup, views: Sequence[Target], param_sets, ks, q):
+    """Per parameter set, (report panels, metrics, sample estimates or None): the metrics over
+    every counted pixel where the reference covers them all (SSIM at the panels' size), else
+    the mse keys are the sample's estimates (and there is no SSIM); the estimates whenever the
+    fit ran on samples."""
     covered = all(covers_image(t) for t in p.targets)
-    panels, m = evaluate(p.targets, params, ks, q, panels=True, scored=covered)
-    if all(t.pixels is None for t in views):
-        return panels, m, None
-    est = sample_mse(views, p.samples, params, ks, q)
-    if not covered:
-        m = {"mse": est["mse"], "mse_srgb": est["mse_srgb"],
-             "psnr": 10.0 * math.log10(1.0 / est["mse"]) if est["mse"] > 0 else math.inf}
-    return panels, m, est
+    panels, metrics = evaluate_sets(p.targets, param_sets, ks, q, panels=True, scored=covered)
+    out = []
+    for params, pan, m in zip(param_sets, panels, metrics, strict=True):
+        est = None
+        if any(t.pixels is not None for t in views):
+            est = sample_mse(views, p.samples, params, ks, q)
+            if not covered:
+                m = {"mse": est["mse"], "mse_srgb": est["mse_srgb"],
+                     "psnr": 10.0 * math.log10(1.0 / est["mse"]) if est["mse"] > 0
+                     else math.inf}
+        out.append((pan, m, est))
+    return out
 
 
 def _metric_record(p: ViewGroup, s: _Scores) -> dict[str, Any]:
@@ -468,18 +511,18 @@ def _score(p: ViewGroup, r: FitResult, views: Sequence[Target], *, grid, progres
     names = param_names(p.targets)
     default = {n: DEFAULTS[n] for n in names}
     ks, q = r.kernel_scale, r.quality
-    img_d, m_d, e_d = _evaluate(p, views, default, ks, q)
-    img_f, m_f, e_f = _evaluate(p, views, r.params, ks, q)
+    g = grid_search(views, ks, quality=q, loss=r.loss, progress=progress) if grid else None
+    sets = [default, r.params] + ([g.params] if g is not None else [])
+    (img_d, m_d, e_d), (img_f, m_f, e_f), *by_grid = _evaluate(p, views, sets, ks, q)
     estimates = {"default": e_d, "fitted": e_f}
     rows = [
         {"method": "default", "params": default, **m_d},
         {"method": f"fitted ({r.solver})", "params": r.params, **m_f, "steps": r.steps,
          "evaluations": r.evaluations, "seconds": r.seconds},
     ]
-    g = m_g = None
-    if grid:
-        g = grid_search(views, ks, quality=q, loss=r.loss, progress=progress)
-        _, m_g, estimates["grid"] = _evaluate(p, views, g.params, ks, q)
+    m_g = None
+    if g is not None:
+        ((_, m_g, estimates["grid"]),) = by_grid
         rows.append({"method": "grid", "params": g.params, **m_g,
                      "evaluations": g.evaluations, "seconds": g.seconds})
     rows.insert(2, stderr_row(r.params, r.stderr, r.undetermined))

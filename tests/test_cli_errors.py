@@ -11,6 +11,7 @@ import pytest
 from fit import _options
 from fit.cli import fit_main, render_main
 from fit.exr import write_exr
+from hdao_diff import ParameterError
 
 MAIN = {"fit": fit_main, "render": render_main}
 
@@ -81,9 +82,11 @@ def test_debug_keeps_the_traceback_after_the_one_line(tmp_path, capsys):
 
 
 def test_a_fit_too_large_for_memory_is_refused_before_it_renders(tmp_path, capsys):
-    side = _options.MAX_SIDE  # the largest accepted: far beyond any test machine's memory
-    rc = fit_main(["--resolution", str(side), "--views", "1", "--out", str(tmp_path / "o"),
-                   "--cache", str(tmp_path / "c"), "--no-progress"])
+    side = _options.MAX_SIDE  # the largest accepted, every pixel scored: far beyond any
+    # test machine's memory
+    rc = fit_main(["--resolution", str(side), "--views", "1", "--pixels", "all",
+                   "--out", str(tmp_path / "o"), "--cache", str(tmp_path / "c"),
+                   "--no-progress"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1, err
     assert f"{side}x{side} needs about" in err[0] and "GiB" in err[0], err
@@ -98,3 +101,21 @@ def test_the_memory_estimate_follows_the_pixel_count():
     assert peak_bytes([[128 * 128]]) == 4 * one
     assert peak_bytes([[64 * 64, 64 * 64]]) == 2 * one
     assert peak_bytes([[64 * 64], [64 * 64]]) == one  # problems are scored one at a time
+
+
+def test_a_pixel_budget_lets_a_4k_view_fit_and_every_pixel_stays_refused():
+    """The estimate counts the scored pixels' work on the sample, the whole images beside it."""
+    from fit.app import check_memory, fit_memory
+
+    px, gib = 3840 * 2160, 2**30
+    budgeted, full = fit_memory([[(28_000, px, 12)]]), fit_memory([[(px, px, 12)]])
+    assert budgeted < 2 * gib and full > 16 * gib
+    check_memory([[(28_000, px, 12)]], (2160, 3840))  # accepted wherever 2 GiB are free
+    side = _options.MAX_SIDE
+    with pytest.raises(ParameterError, match=f"at {side}x{side} needs about"):
+        check_memory([[(side * side, side * side, 12)]], (side, side))
+    # every view's whole arrays count (normals and a mask too), the sample's work barely
+    eight = fit_memory([[(28_000, px, 12)] * 8])
+    assert eight - budgeted > 7 * 12 * px
+    assert fit_memory([[(28_000, px, 25)]]) - budgeted == 13 * px
+    assert fit_memory([[(56_000, px, 12)]]) - budgeted < 0.05 * budgeted
