@@ -36,9 +36,11 @@ SCAN_ACCEPT_SHARE = 0.1
 #: passes pairs that differ by rounding alone.
 SCAN_NOISE = 0.1
 
-#: Rows per compiled call of the scorer: every search pads to a multiple, so one compile per
-#: (views' shapes, kernel scale, quality, loss) serves them all.
+#: Rows per compiled call of the scorer: every search pads its rows to a multiple of `CHUNK`,
+#: or its last few to the smallest of `SMALL_CHUNKS` that holds them (a padded row costs a full
+#: op evaluation), so a few compiles per (views' shapes, kernel scale, quality, loss) serve all.
 CHUNK = 24
+SMALL_CHUNKS = (1, 4, 8)
 
 
 @dataclass
@@ -99,13 +101,22 @@ def _compiled_scorer(names: tuple[str, ...], kernel_scale: tuple[float, float], 
     return eqx.filter_jit(eqx.filter_vmap(score, in_axes=(None, 0, None)))
 
 
+def _chunks(n: int) -> list[int]:
+    """Sizes of the compiled calls that score n rows: `CHUNK`s, then the remainder padded to
+    the smallest size of `SMALL_CHUNKS` (or `CHUNK`) that holds it."""
+    full, rest = divmod(n, CHUNK)
+    last = [next((c for c in SMALL_CHUNKS if c >= rest), CHUNK)] if rest else []
+    return [CHUNK] * full + last
+
+
 def _chunked(fn, data, P: np.ndarray, extra):
-    """``fn`` over the rows of P in chunks of `CHUNK` (the last padded with its last row);
-    the outputs' leaves concatenated and cut back to len(P) rows."""
-    pad = (-len(P)) % CHUNK
-    Pp = np.concatenate([P, np.repeat(P[-1:], pad, 0)]).astype(np.float32)
-    outs = [jax.tree.map(np.asarray, fn(data, jnp.asarray(Pp[i : i + CHUNK]), extra))
-            for i in range(0, len(Pp), CHUNK)]
+    """``fn`` over the rows of P in calls of `_chunks` sizes (the last padded with its last
+    row); the outputs' leaves concatenated and cut back to len(P) rows."""
+    sizes = _chunks(len(P))
+    Pp = np.concatenate([P, np.repeat(P[-1:], sum(sizes) - len(P), 0)]).astype(np.float32)
+    starts = np.cumsum([0, *sizes])
+    outs = [jax.tree.map(np.asarray, fn(data, jnp.asarray(Pp[a:b]), extra))
+            for a, b in zip(starts[:-1], starts[1:], strict=True)]
     return jax.tree.map(lambda *xs: np.concatenate(xs)[: len(P)], *outs)
 
 

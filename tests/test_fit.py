@@ -97,6 +97,23 @@ def test_fit_matches_the_grid_with_a_twentieth_of_its_evaluations():
     assert res.evaluations <= 0.05 * g.evaluations
 
 
+def test_scorer_calls_pad_only_the_last_few_rows():
+    from fit.baseline import CHUNK, _chunks
+
+    assert _chunks(0) == [] and _chunks(1) == [1] and _chunks(3) == [4] and _chunks(5) == [8]
+    assert _chunks(9) == [CHUNK] and _chunks(CHUNK) == [CHUNK]
+    assert _chunks(2 * CHUNK + 3) == [CHUNK, CHUNK, 4]
+    # rows score the same whatever call they fall in (to float32 rounding: XLA sums each
+    # batch size's errors in its own order)
+    t = [_target(scenes.random_field(24, 24, seed=2), TRUE, noise=0.02)]
+    names = list(TRUE)
+    rows = np.array([[TRUE[n] * (1.0 + 0.1 * k) for n in names] for k in range(CHUNK + 3)])
+    score = hard_scorer(t, names, KS, 4)
+    whole = score(rows)
+    np.testing.assert_allclose(whole[CHUNK:], score(rows[CHUNK:]), rtol=1e-6)
+    np.testing.assert_allclose(whole[:1], score(rows[:1]), rtol=1e-6)
+
+
 @pytest.mark.parametrize("normals", [False, True])
 @pytest.mark.parametrize("loss", ["linear", "srgb"])
 def test_intensity_scorer_equals_a_call_per_intensity(normals, loss):
