@@ -76,14 +76,10 @@ def _gaussian_blur(x: np.ndarray) -> np.ndarray:
     n = np.arange(SSIM_TAPS) - SSIM_TAPS // 2
     k = np.exp(-(n**2) / (2.0 * SSIM_SIGMA**2))
     k /= k.sum()
-    r = SSIM_TAPS // 2
-    for axis in (0, 1):
-        pad = [(0, 0), (0, 0)]
-        pad[axis] = (r, r)
-        p = np.pad(x, pad, mode="reflect")
-        size = x.shape[axis]
-        x = sum(k[i] * np.take(p, np.arange(i, i + size), axis=axis) for i in range(SSIM_TAPS))
-    return x
+    h, w = x.shape
+    p = np.pad(x, SSIM_TAPS // 2, mode="reflect")
+    cols = sum(k[i] * p[i : i + h] for i in range(SSIM_TAPS))
+    return sum(k[i] * cols[:, i : i + w] for i in range(SSIM_TAPS))
 
 
 def ssim_map(a: Any, b: Any) -> np.ndarray:
@@ -122,8 +118,7 @@ class _Reference:
         self.shown = self.counted & np.isfinite(self.gt)  # where an error map has a value
         self.shown_count = _block_count(self.shown, f)
         if scored:
-            self.lin = self.gt[self.counted].astype(np.float64)
-            self.enc = srgb(self.lin, np)
+            self.enc = srgb(self.gt[self.counted].astype(np.float64), np)
             self.small_gt = downsample(self.gt, f)
             # SSIM's pixels at the panel's size: those whose block is mostly counted
             self.small_counted = (self.counted if f == 1
@@ -224,10 +219,10 @@ def table(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def panel_sizes(targets: Sequence[Target]) -> str:
     """The area-averaged views' panel sizes, as report.png's title and the printed report say
-    them ("480x270 of 1920x1080 (4x4 blocks)"); empty where every view is shown whole."""
+    them ("480x270 of 1920x1080 in 4x4 blocks"); empty where every view is shown whole."""
     sizes = sorted({(tuple(t.shape), panel_factor(t.shape)) for t in targets
                     if panel_factor(t.shape) > 1})
-    return ", ".join(f"{panel_shape(s)[1]}x{panel_shape(s)[0]} of {s[1]}x{s[0]} ({f}x{f} blocks)"
+    return ", ".join(f"{panel_shape(s)[1]}x{panel_shape(s)[0]} of {s[1]}x{s[0]} in {f}x{f} blocks"
                      for s, f in sizes)
 
 

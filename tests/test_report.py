@@ -94,7 +94,7 @@ def test_a_large_view_panel_is_downsampled_and_its_mse_exact():
     small_counted = downsample(counted, 3) >= 0.5
     ssim = ssim_map(downsample(full, 3), downsample(t.ao, 3))[small_counted].mean()
     assert m["ssim"] == pytest.approx(float(ssim), rel=1e-12)
-    assert panel_sizes([t]) == "367x200 of 1100x600 (3x3 blocks)"
+    assert panel_sizes([t]) == "367x200 of 1100x600 in 3x3 blocks"
 
 
 def test_ssim_equals_kornias():
