@@ -18,7 +18,7 @@ import numpy as np
 
 from hdao_diff import DEFAULTS, Effects, ParameterError
 
-from ._options import DEFAULT_RESOLUTION, DEFAULT_SPP
+from ._options import DEFAULT_RESOLUTION, DEFAULT_SPP, view_budget
 from .baseline import grid_search
 from .objective import (
     Target,
@@ -93,12 +93,14 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
                    spp: int = DEFAULT_SPP, radius: float | None = None, seed: int = 0,
                    views: int | None = None, cache: str = "out/cache",
                    weighting: str = "uniform", progress: bool | None = None,
-                   engine: Any = None, pixels: int | None = None,
-                   pixel_seed: int = 0) -> list[ViewGroup]:
+                   engine: Any = None, pixels: int | str | None = None,
+                   pixel_seed: int = 0, shared: bool = False) -> list[ViewGroup]:
     """One problem per scene; every (scene, view) render is one task under Ray. With a pixel
-    budget `pixels`, each view's G-buffer is rendered whole and its AO traced only at the
-    sample the fit will use (`sample_pixels` of its counted pixels, `pixel_seed`), through the
-    cache's sparse store, here or task by task on Ray (`fit.cluster.render_samples`)."""
+    budget `pixels` (`fit._options.view_budget`: `AUTO` shares its total among the views of
+    one parameter set: all the scenes' when `shared`, else each scene's), each view's G-buffer
+    is rendered whole and its AO traced only at the sample the fit will use (`sample_pixels`
+    of its counted pixels, `pixel_seed`), through the cache's sparse store, here or task by
+    task on Ray (`fit.cluster.render_samples`)."""
     from .cluster import RenderKey, render_samples, render_views, run_record
     from .groundtruth import PixelBudget
     from .scenes import get_scene
@@ -106,12 +108,18 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
     scenes = [get_scene(n, views=views) for n in names]
     keys = [RenderKey(sc, v, resolution, spp, radius, seed)
             for sc in scenes for v in range(len(sc.views))]
-    if pixels is None:
+    budgets = scene_budgets(scenes, pixels, shared)
+    if all(b is None for b in budgets):
         renders = ((gb, None) for gb in render_views(keys, cache, engine=engine,
                                                      progress=progress))
-    else:
-        budget = PixelBudget(pixels, pixel_seed, drawable=_counted)
-        renders = iter(render_samples(keys, cache, budget, engine=engine, progress=progress))
+    else:  # one round per budget (scenes of one budget together: one Ray round)
+        by = {b: [k for k in keys if budgets[scenes.index(k.scene)] == b] for b in budgets}
+        done = {}
+        for b, ks in by.items():
+            got = render_samples(ks, cache, PixelBudget(b, pixel_seed, drawable=_counted),
+                                 engine=engine, progress=progress)
+            done.update({id(k): r for k, r in zip(ks, got, strict=True)})
+        renders = iter(done[id(k)] for k in keys)
     problems = []
     for scene in scenes:
         effects = scene_effects(scene)
@@ -130,6 +138,13 @@ def scene_problems(names: Sequence[str], *, resolution: Any = DEFAULT_RESOLUTION
             p.renders.append(run_record(gb.meta))
         problems.append(p)
     return problems
+
+
+def scene_budgets(scenes: Sequence[Any], pixels: int | str | None, shared: bool) -> list:
+    """Each scene's per-view budget (`view_budget`): one parameter set over every scene's
+    views when `shared`, else one per scene."""
+    total = sum(len(sc.views) for sc in scenes)
+    return [view_budget(pixels, total if shared else len(sc.views)) for sc in scenes]
 
 
 def _counted(key: Any, gb: Any) -> np.ndarray:
@@ -181,16 +196,17 @@ def run_fit(
     t0 = time.perf_counter()
     if ray is None or not per_scene:  # the fit runs here: will it fit, before any render
         w, h = parse_resolution(resolution)
-        scored = w * h if pixels is None else min(pixels, w * h)
-        groups = [[(scored, w * h, _view_bytes(bool(sc.effects["normals"]),
-                                               bool(sc.effects["mask"])))] * len(sc.views)
-                  for sc in (get_scene(n, views=views) for n in scenes)]
+        scs = [get_scene(n, views=views) for n in scenes]
+        groups = [[(w * h if b is None else min(b, w * h), w * h,
+                    _view_bytes(bool(sc.effects["normals"]), bool(sc.effects["mask"])))]
+                  * len(sc.views) for sc, b in zip(scs, scene_budgets(scs, pixels, not per_scene),
+                                                   strict=True)]
         check_memory(groups if per_scene else [sum(groups, [])], (h, w))
     with connect(ray) as engine:
         problems = scene_problems(scenes, resolution=resolution, spp=spp, radius=radius,
                                   seed=seed, views=views, cache=cache, weighting=weighting,
                                   progress=kwargs.get("progress"), engine=engine,
-                                  pixels=pixels, pixel_seed=pixel_seed)
+                                  pixels=pixels, pixel_seed=pixel_seed, shared=not per_scene)
         if not per_scene:
             problems = [merge(problems)]
         return fit_problems(problems, per_scene=per_scene, t_start=t0, engine=engine,
@@ -250,7 +266,8 @@ def fit_problems(
     minimise; both errors are reported. Nothing is written for a failed fit. With an
     `engine` (`fit.cluster.connect`) and `per_scene`, each vmapped group is one Ray task.
 
-    `pixels`: a per-view pixel budget (None: every counted pixel). The scan, the solves, the
+    `pixels`: a per-view pixel budget (None: every counted pixel; `AUTO`: `view_budget` of
+    each problem's view count). The scan, the solves, the
     polish, the standard errors and the grid then run on each view's sample (the problem's own
     `samples`, else `sample_pixels` of its counted pixels with `pixel_seed`); the report gives
     the error on the sample with its standard error, and the `mse_*` keys the full-image
@@ -260,12 +277,11 @@ def fit_problems(
         raise ParameterError(f"out: {out} exists and is not a directory")
     for p in problems:
         check_fittable(p)
-    fitted_on = [fit_views(p, pixels, pixel_seed) for p in problems]
+    budgets = [view_budget(pixels, len(p.targets)) for p in problems]
+    fitted_on = [fit_views(p, b, pixel_seed) for p, b in zip(problems, budgets, strict=True)]
     if engine is None or not per_scene:  # the fit runs in this process
-        check_memory([[(_scored_pixels(v), int(np.prod(t.shape)),
-                        _view_bytes(t.normals is not None, t.mask is not None))
-                       for t, v in zip(p.targets, views, strict=True)]
-                      for p, views in zip(problems, fitted_on, strict=True)],
+        check_memory([memory_views(p, views) for p, views in zip(problems, fitted_on,
+                                                                  strict=True)],
                      problems[0].targets[0].shape)
     width = problems[0].targets[0].shape[1]
     if kernel_scale is not None:
@@ -289,10 +305,10 @@ def fit_problems(
         raise RuntimeError(f"fit failed for {', '.join(failed)}; nothing was written")
     _signals.stage("report")
     written, summary, outputs, lines = [], [], [], []
-    for p, r, views in zip(problems, results, fitted_on, strict=True):
+    for p, r, views, b in zip(problems, results, fitted_on, budgets, strict=True):
         d = os.path.join(out, p.label) if per_scene else out
         rep = _report(p, r, views, grid=grid, out=d, progress=progress, candidates=candidates,
-                      t_start=t_start, budget=pixels, pixel_seed=pixel_seed)
+                      t_start=t_start, budget=b, pixel_seed=pixel_seed)
         written.append(rep.params)
         summary.append((p.label, rep.params, rep.rows))
         outputs += rep.outputs
@@ -387,6 +403,14 @@ def _view_bytes(normals: bool, mask: bool) -> int:
     """Bytes per pixel of a view's whole arrays: depth, reference AO and weight (float32), and
     its normals (3 float32) and mask (bool) where it has them."""
     return 12 + 12 * normals + mask
+
+
+def memory_views(p: ViewGroup, views: Sequence[Target]) -> list[tuple[int, int, int]]:
+    """`fit_memory`'s views of a problem fitted on `views` (`fit_views`): the pixels each
+    scores (its sample's), its whole pixels and the bytes per pixel of its whole arrays."""
+    return [(_scored_pixels(v), int(np.prod(t.shape)),
+             _view_bytes(t.normals is not None, t.mask is not None))
+            for t, v in zip(p.targets, views, strict=True)]
 
 
 def fit_memory(views: Sequence[Sequence[tuple[int, int, int]]]) -> int:

@@ -119,3 +119,15 @@ def test_a_pixel_budget_lets_a_4k_view_fit_and_every_pixel_stays_refused():
     assert eight - budgeted > 7 * 12 * px
     assert fit_memory([[(28_000, px, 25)]]) - budgeted == 13 * px
     assert fit_memory([[(56_000, px, 12)]]) - budgeted < 0.05 * budgeted
+
+
+def test_the_memory_check_of_a_budgeted_fit_counts_its_sample():
+    from fit.app import ViewGroup, fit_views, memory_views
+    from fit.objective import Target
+
+    z = np.full((64, 48), 2.0, np.float32)
+    t = Target(z=z, ao=np.ones_like(z), weight=np.ones_like(z))
+    p = ViewGroup("v", ["v"], [t], ["v"])
+    assert memory_views(p, fit_views(p, 100)) == [(100, 64 * 48, 12)]
+    p = ViewGroup("v", ["v"], [t], ["v"])
+    assert memory_views(p, fit_views(p, None)) == [(64 * 48, 64 * 48, 12)]
