@@ -125,6 +125,14 @@ def _fit(work: str, tag: str, exrs: list[str], pixels: str) -> dict:
             "pixels": params["report"].get("pixels_fitted")}
 
 
+def _per_view(pixels: str, views: int) -> str:
+    """The budget a view of a fit over ``views`` views gets (``auto`` resolved as hdao-fit
+    does), as its ``--pixels`` text; the ground truth is traced at that sample."""
+    from fit._options import AUTO, view_budget
+
+    return str(view_budget(AUTO, views)) if pixels == AUTO else pixels
+
+
 def measure(names, *, pixels: str, buffer_spp: int, work: str, done=print) -> list[dict]:
     """The table's rows, in the order of ``names``: one with the budget per name, one without
     where the size allows; ``done(results)`` after each."""
@@ -136,8 +144,10 @@ def measure(names, *, pixels: str, buffer_spp: int, work: str, done=print) -> li
         runs = [pixels] + (["all"] if w * h <= FULL_MAX and views == 1 else [])
         for px in runs:
             tag = f"{name}-{px}"
+            per_view = _per_view(px, views)
             row = {"name": name, "resolution": f"{w}x{h}", "views": views, "budget": px,
-                   "render": _groundtruth(work, tag, w, h, views, px)}
+                   "per_view": per_view,
+                   "render": _groundtruth(work, tag, w, h, views, per_view)}
             try:
                 row.update(_fit(work, tag, exrs, px))
             except RuntimeError as exc:  # a refused fit is a result of the table
@@ -194,7 +204,9 @@ def table(results: list[dict], missing: list[str], args) -> str:
             continue
         grid = f"{r['grid']:.1f}" if r.get("grid") is not None else "-"
         rss = f"{r['rss']:.0f}" if r.get("rss") else "-"
-        lines.append(f"| {r['views']} | {r['resolution']} | {r['budget']}{ex} | "
+        budget = r["budget"] if r.get("per_view", r["budget"]) == r["budget"] else \
+            f"{r['budget']} ({r['per_view']} a view)"
+        lines.append(f"| {r['views']} | {r['resolution']} | {budget}{ex} | "
                      f"{r['render']:.1f} | {r['fit']:.1f} | {grid} | {r['wall']:.1f} | "
                      f"{r['wall'] / r['views']:.1f} | {rss} |")
     lines += ["", "Extrapolated rows scale the largest all-pixels row measured by the pixel "
@@ -212,7 +224,8 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="the two smallest rows only")
     p.add_argument("--rows", default=None,
                    help=f"comma-separated rows out of {', '.join(r[0] for r in ROWS)}")
-    p.add_argument("--pixels", default="100000", help="the budget per view (default 100000)")
+    p.add_argument("--pixels", default="auto",
+                   help="the budget: hdao-fit's --pixels (default auto, hdao-fit's own)")
     p.add_argument("--buffer-spp", type=int, default=16,
                    help="spp of the renders standing for engine buffers (default 16)")
     p.add_argument("--work", default=None, help="work directory (default: a temporary one)")

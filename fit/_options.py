@@ -54,7 +54,22 @@ MAX_VIEWS = 1024
 #: image.
 PIXELS_RANGE = (1, MAX_SIDE * MAX_SIDE)
 
-#: ``hdao-fit``'s per-view pixel budget (None: every pixel): the fitted constants' and the
-#: grid's full-image errors stay within 0.2% of an all-pixels fit's (README, Pixel budget).
-#: Views of fewer counted pixels are fitted whole, as without a budget.
-DEFAULT_PIXELS: int | None = 100_000
+#: ``hdao-fit``'s default pixel budget, ``--pixels auto``: `AUTO_TOTAL_PIXELS` shared by the
+#: views of one parameter set, at least `AUTO_VIEW_PIXELS` a view. The fit's precision follows
+#: the pixels of all its views together: one view gets the total, whose fitted constants' and
+#: grid's full-image errors stay within 0.2% of an all-pixels fit's (README, Pixel budget), and
+#: many views share it, so a level of engine-resolution views fits in about a minute. Views of
+#: fewer counted pixels are fitted whole, as without a budget.
+AUTO = "auto"
+AUTO_TOTAL_PIXELS = 100_000
+AUTO_VIEW_PIXELS = 25_000
+DEFAULT_PIXELS: int | str | None = AUTO
+
+
+def view_budget(pixels: int | str | None, n_views: int) -> int | None:
+    """The per-view budget of a parameter set over ``n_views`` views: ``pixels`` itself (an int,
+    or None: every pixel), or for `AUTO` the total shared out (rounded up), at least
+    `AUTO_VIEW_PIXELS`."""
+    if pixels != AUTO:
+        return pixels  # type: ignore[return-value]
+    return max(AUTO_VIEW_PIXELS, -(-AUTO_TOTAL_PIXELS // max(int(n_views), 1)))

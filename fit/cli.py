@@ -201,11 +201,13 @@ def _seed(text: str) -> int:
     return _int_in(*SEED_RANGE)(text)
 
 
-def _pixels(text: str) -> int | None:
-    """``all`` (None: every pixel) or a per-view pixel budget."""
-    from ._options import PIXELS_RANGE
+def _pixels(text: str) -> int | str | None:
+    """``all`` (None: every pixel), ``auto`` (`fit._options.view_budget`) or a per-view pixel
+    budget."""
+    from ._options import AUTO, PIXELS_RANGE
 
-    return None if text.strip().lower() == "all" else _int_in(*PIXELS_RANGE)(text)
+    word = text.strip().lower()
+    return None if word == "all" else AUTO if word == AUTO else _int_in(*PIXELS_RANGE)(text)
 
 
 def _views(text: str) -> int:
@@ -259,10 +261,11 @@ def _render_parser() -> argparse.ArgumentParser:
         help="random seed of the AO rays (default: 0)",
     )
     p.add_argument(
-        "--pixels", type=_pixels, default=None, metavar="N|all",
+        "--pixels", type=_pixels, default=None, metavar="N|auto|all",
         help="trace AO only at a seeded, stratified sample of N valid, unmasked pixels per "
         "view (the G-buffer stays whole; a later, larger N traces only the pixels it adds, and "
-        "they equal a full render's there) (default: all)",
+        "they equal a full render's there); auto: hdao-fit's default budget for this scene's "
+        "views (default: all)",
     )
     p.add_argument(
         "--pixel-seed", type=_seed, default=0, metavar="S",
@@ -305,7 +308,10 @@ def _render(args: argparse.Namespace) -> None:
             gbs = render_views(keys, args.out, engine=engine, force=args.force,
                                progress=progress)
         else:
-            budget = groundtruth.PixelBudget(args.pixels, args.pixel_seed)
+            from ._options import view_budget
+
+            budget = groundtruth.PixelBudget(view_budget(args.pixels, len(keys)),
+                                             args.pixel_seed)
             pairs = render_samples(keys, args.out, budget, engine=engine, force=args.force,
                                    progress=progress)
             gbs, samples = [g for g, _ in pairs], [s.record() for _, s in pairs]
@@ -379,6 +385,8 @@ def fit_parser() -> argparse.ArgumentParser:
     from hdao_diff import DEPTH_KINDS
 
     from ._options import (
+        AUTO_TOTAL_PIXELS,
+        AUTO_VIEW_PIXELS,
         DEFAULT_PIXELS,
         DEFAULT_RESOLUTION,
         DEFAULT_SPP,
@@ -467,12 +475,14 @@ def fit_parser() -> argparse.ArgumentParser:
                    help="what the fit and the grid minimise: linear (MSE of AO) or srgb (MSE "
                    "after the sRGB transfer, as XeGTAO's auto-tune compares); the report "
                    "shows both (default %(default)s)")
-    f.add_argument("--pixels", type=_pixels, default=DEFAULT_PIXELS, metavar="N|all",
+    f.add_argument("--pixels", type=_pixels, default=DEFAULT_PIXELS, metavar="N|auto|all",
                    help="pixel budget per view: the scan, the solves, the polish, the standard "
                    "errors and the grid run on a seeded, stratified sample of N pixels of each "
                    "view (rendered scenes trace ground-truth AO only there), and the report adds "
-                   "the error on the sample with its standard error; all: every pixel "
-                   f"(default {'all' if DEFAULT_PIXELS is None else DEFAULT_PIXELS})")
+                   "the error on the sample with its standard error; auto: "
+                   f"{AUTO_TOTAL_PIXELS} pixels shared by the views of a parameter set, at "
+                   f"least {AUTO_VIEW_PIXELS} a view; all: every pixel (default "
+                   f"{'all' if DEFAULT_PIXELS is None else DEFAULT_PIXELS})")
     f.add_argument("--pixel-seed", type=_seed, default=0,
                    help="seed of the pixel sample (default 0)")
     f.add_argument("--no-grid", action="store_true",

@@ -349,9 +349,31 @@ def test_cli_pixels_argument():
     from fit.cli import fit_parser
 
     assert fit_parser().parse_args(["--pixels", "all"]).pixels is None
-    assert fit_parser().parse_args([]).pixels == 100_000  # the default budget (README)
+    assert fit_parser().parse_args([]).pixels == "auto"  # the default budget (README)
+    assert fit_parser().parse_args(["--pixels", "AUTO"]).pixels == "auto"
     assert fit_parser().parse_args(["--pixels", "25000"]).pixels == 25000
     for bad in ("0", "-5", "1.5", "many"):
         with pytest.raises(SystemExit) as exc:
             fit_parser().parse_args(["--pixels", bad])
         assert exc.value.code == 2
+
+
+def test_auto_budget_shares_its_total_among_a_parameter_sets_views():
+    from fit._options import AUTO, AUTO_TOTAL_PIXELS, AUTO_VIEW_PIXELS, view_budget
+
+    assert view_budget(AUTO, 1) == AUTO_TOTAL_PIXELS
+    assert view_budget(AUTO, 3) == -(-AUTO_TOTAL_PIXELS // 3)  # rounded up: never below total
+    assert view_budget(AUTO, 3) * 3 >= AUTO_TOTAL_PIXELS
+    assert view_budget(AUTO, 1000) == AUTO_VIEW_PIXELS
+    assert view_budget(None, 8) is None and view_budget(5000, 8) == 5000
+
+
+def test_auto_budget_of_a_shared_and_a_per_scene_fit():
+    from fit._options import AUTO, view_budget
+    from fit.app import scene_budgets
+    from fit.scenes import get_scene
+
+    scs = [get_scene("crevices", views=3), get_scene("terrain", views=1)]
+    assert scene_budgets(scs, AUTO, shared=True) == [view_budget(AUTO, 4)] * 2
+    assert scene_budgets(scs, AUTO, shared=False) == [view_budget(AUTO, 3), view_budget(AUTO, 1)]
+    assert scene_budgets(scs, None, shared=True) == [None, None]
