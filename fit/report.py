@@ -226,6 +226,11 @@ def panel_sizes(targets: Sequence[Target]) -> str:
                      for s, f in sizes)
 
 
+#: report.png's layout, in inches: each of the five columns, the image in it (the error maps'
+#: colour bars beside it), the space of a panel's title, and of each line of the figure's.
+_COLUMN, _IMAGE, _BAR, _TITLE, _HEADING = 3.1, 2.55, 0.12, 0.4, 0.3
+
+
 def save_report_png(
     path: str | os.PathLike[str],
     targets: Sequence[Target],
@@ -234,39 +239,46 @@ def save_report_png(
     names: Sequence[str],
     title: str = "",
 ) -> None:
-    """Ground truth, HDAO default, HDAO fitted and both error maps (`panel`s of `evaluate`):
+    """Ground truth, HDAO default, HDAO fitted and both error maps (`Panel`s of `evaluate`):
     one row per view, large views area-averaged (`panel_factor`, said in the title)."""
     # A bare Figure on the Agg canvas: no pyplot, so the caller's backend (a notebook's inline
-    # one, say) is left alone.
+    # one, say) is left alone. Axes placed by hand: a layout engine would lay out every
+    # panel's text once more before the figure is drawn.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    n = len(targets)
-    fig = Figure(figsize=(15, 3.2 * n))
+    sizes = panel_sizes(targets)
+    note = (f"panels area-averaged to at most {PANEL_SIDE} px a side ({sizes}); SSIM at that "
+            "size" if sizes else "")
+    heading = [x for x in (title, note) if x]
+    tall = _IMAGE * max(t.shape[0] / t.shape[1] for t in targets)
+    row = tall + _TITLE
+    width, height = 5 * _COLUMN + 0.2, len(targets) * row + _HEADING * (len(heading) + 0.5)
+    fig = Figure(figsize=(width, height))
     FigureCanvasAgg(fig)
-    axes = fig.subplots(n, 5, squeeze=False)
     for i, t in enumerate(targets):
         d, f = default[i], fitted[i]
         vmax = float(np.nanmax([np.nanmax(d.err), np.nanmax(f.err), 1e-6]))
         panels = [
-            (downsample(t.ao, d.factor), "ground truth", "gray", 1.0),
+            (downsample(t.ao, d.factor), f"{names[i]}: ground truth", "gray", 1.0),
             (d.ao, "HDAO default", "gray", 1.0),
             (f.ao, "HDAO fitted", "gray", 1.0),
             (d.err, f"|error| default (MSE {d.mse:.4f})", "magma", vmax),
             (f.err, f"|error| fitted (MSE {f.mse:.4f})", "magma", vmax),
         ]
-        for ax, (img, label, cmap, vm) in zip(axes[i], panels, strict=True):
+        bottom = (len(targets) - 1 - i) * row + 0.1
+        for j, (img, label, cmap, vm) in enumerate(panels):
+            left = 0.1 + j * _COLUMN
+            ax = fig.add_axes((left / width, bottom / height, _IMAGE / width, tall / height))
             im = ax.imshow(img, cmap=cmap, vmin=0.0, vmax=vm, interpolation="nearest")
-            ax.set_title(f"{names[i]}: {label}" if label == "ground truth" else label, fontsize=9)
+            ax.set_title(label, fontsize=9)
             ax.axis("off")
             if cmap == "magma":
-                fig.colorbar(im, ax=ax, fraction=0.046)
-    sizes = panel_sizes(targets)
-    note = (f"panels area-averaged to at most {PANEL_SIDE} px a side ({sizes}); SSIM at that "
-            "size" if sizes else "")
-    if title or note:
-        fig.suptitle("\n".join(x for x in (title, note) if x))
-    fig.tight_layout()
+                bar = fig.add_axes(((left + _IMAGE + 0.05) / width, bottom / height,
+                                    _BAR / width, tall / height))
+                fig.colorbar(im, cax=bar)
+    if heading:
+        fig.suptitle("\n".join(heading), y=1.0 - 0.1 / height, va="top")
     atomic_savefig(fig, path)
 
 
