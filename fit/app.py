@@ -517,8 +517,8 @@ def _pixel_record(p: ViewGroup, budget: int | None, seed: int) -> dict[str, Any]
 @dataclass
 class _Scores:
     """One problem's evaluation: the default, fitted and (with the grid) grid sets' metrics,
-    their sample estimates (None: the fit ran on whole views), the hard AO images of the first
-    two and the table rows."""
+    their sample estimates (None: the fit ran on whole views), the report panels
+    (`fit.report.Panel`) of the first two and the table rows."""
 
     img_d: Any
     img_f: Any
@@ -531,7 +531,8 @@ class _Scores:
 
 
 def _score(p: ViewGroup, r: FitResult, views: Sequence[Target], *, grid, progress) -> _Scores:
-    """Evaluate the defaults and the fit, and run and evaluate the grid search (`grid`)."""
+    """Run the grid search (`grid`), then evaluate the defaults, the fit and the grid's set
+    together (each view's reference prepared once)."""
     names = param_names(p.targets)
     default = {n: DEFAULTS[n] for n in names}
     ks, q = r.kernel_scale, r.quality
