@@ -365,6 +365,8 @@ def _finish(st: _SolveState, names, ks, quality, solver, loss, last_temp, polish
         for stg, y in zip([g for g in s.stages if g.result != "non_finite"], s.points,
                           strict=True):
             cands.append((stg.hard_mse, y, si))
+    if not cands:
+        raise RuntimeError("every scan point and every start of the fit was non-finite")
     cands.sort(key=lambda c: c[0])
     und: dict[str, _polish.Undetermined] = {}
     err, params, win = cands[0]
@@ -404,8 +406,11 @@ def _finish(st: _SolveState, names, ks, quality, solver, loss, last_temp, polish
                                 noise=st.noise, exclude=tuple(und))
     st.evaluations += n
     steps = sum(s.steps for s in st.starts)
-    winner = st.starts[win if win is not None else 0]
-    ok = winner.last != "non_finite" and all(math.isfinite(v) for v in params.values())
+    # the start whose point won, else (a scan point won) the first that stayed finite: a start
+    # that diverged does not fail a fit whose best point came from the scan or another start
+    finite = [s for s in st.starts if s.last != "non_finite"]
+    winner = st.starts[win] if win is not None else (finite or st.starts)[0]
+    ok = math.isfinite(err) and all(math.isfinite(v) for v in params.values())
     views = hard_mse(st.targets, params, ks, quality, loss)
     return FitResult(
         params=params,

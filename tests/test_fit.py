@@ -97,6 +97,33 @@ def test_fit_matches_the_grid_with_a_twentieth_of_its_evaluations():
     assert res.evaluations <= 0.05 * g.evaluations
 
 
+def test_a_diverged_start_does_not_fail_a_fit_won_elsewhere():
+    # what the continuation records of a start that went non-finite in its first stage: a
+    # stage without a point, the start's last result non_finite. The scan's points and the
+    # other start still give a finite best point, so the fit is ok and reports that start.
+    import math
+
+    from fit.baseline import coarse_scan
+    from fit.objective import depth_noise
+    from fit.solve import Stage, _finish, _SolveState, _Start, start_params
+
+    t = [_target(scenes.random_field(32, 32, seed=4), TRUE, noise=0.02)]
+    names = list(TRUE)
+    st = _SolveState(t, depth_noise(t))
+    rows, errs = coarse_scan(t, names, KS, 4, start_params(names), "linear", st.noise)
+    st.scales, st.scans, st.default_error = [KS], [(rows, errs)], float(errs[0])
+    diverged = _Start(np.zeros(3, np.float32), stages=[Stage(0.3, 5, math.nan, math.nan,
+                                                             "non_finite")], last="non_finite")
+    kept = _Start(np.zeros(3, np.float32), last="nonlinear_max_steps_reached")
+    st.starts = [diverged, kept]
+    res = _finish(st, names, KS, 4, "lm", "linear", 0.05, polish=1)
+    assert res.ok and all(math.isfinite(v) for v in res.params.values())
+    assert res.mse_fitted <= float(np.nanmin(errs)) * (1 + 1e-6)
+    assert res.solver_result == "nonlinear_max_steps_reached"
+    st.starts = [diverged]
+    assert _finish(st, names, KS, 4, "lm", "linear", 0.05, polish=0).ok  # the scan's point
+
+
 def test_scorer_calls_pad_only_the_last_few_rows():
     from fit.baseline import CHUNK, _chunks
 
