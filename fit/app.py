@@ -598,7 +598,7 @@ def _outputs(p: ViewGroup, r: FitResult, s: _Scores, params, hlsl, pixels, *, ou
         "scenes": list(p.scenes), "views": p.view_names, "quality": r.quality,
         "solver": r.solver,
         "kernel_scale_candidates": [list(c) for c in candidates], "searched": r.searched,
-        "stages": [vars(st) for st in r.stages], "mse_views_fitted": r.mse_views,
+        "stages": [st.record() for st in r.stages], "mse_views_fitted": r.mse_views,
         "renders": list(p.renders),
         "pixels": {**pixels, "views": [sm.record() for sm in p.samples]},
         "metrics": _metric_record(p, s),

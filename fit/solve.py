@@ -107,6 +107,11 @@ class Stage:
     hard_mse: float
     result: str
 
+    def record(self) -> dict[str, Any]:
+        """run.json's entry: a diverged stage's losses are null (JSON has no NaN)."""
+        return {k: None if isinstance(v, float) and not math.isfinite(v) else v
+                for k, v in vars(self).items()}
+
 
 @dataclass
 class FitResult:
@@ -436,7 +441,8 @@ def _finish(st: _SolveState, names, ks, quality, solver, loss, last_temp, polish
             for sc, (_, e) in zip(st.scales, st.scans, strict=True)
         ] + [
             {"start": i, "steps": s.steps, "result": s.last,
-             "mse_final": s.stages[-1].hard_mse if s.stages else None}
+             "mse_final": s.stages[-1].hard_mse
+             if s.stages and math.isfinite(s.stages[-1].hard_mse) else None}
             for i, s in enumerate(st.starts)
         ],
     )
