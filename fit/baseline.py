@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm  # plain: tqdm.auto warns in kernels without ipywidgets
 
-from .objective import Target, check_loss, encode, param_names, view_ao
+from .objective import Target, check_loss, check_targets, encode, param_names, view_ao
 
 #: Fixed log10 ranges of the grid baseline; accept_angle is searched as log10(1 - angle).
 GRID_RANGES = {
@@ -130,6 +130,7 @@ def hard_scorer(targets: Sequence[Target], names: Sequence[str], kernel_scale, q
     fn = _compiled_scorer(tuple(names), tuple(float(v) for v in kernel_scale), int(quality),
                           check_loss(loss), "profile" if profile else "plain")
     data = list(targets)
+    check_targets(data)
     ii = list(names).index("intensity")
 
     def run(P: np.ndarray):
@@ -151,6 +152,7 @@ def intensity_scorer(targets: Sequence[Target], names: Sequence[str], kernel_sca
     fn = _compiled_scorer(tuple(names), tuple(float(v) for v in kernel_scale), int(quality),
                           check_loss(loss), "intensities")
     data = list(targets)
+    check_targets(data)
 
     def run(P: np.ndarray, intensities: np.ndarray) -> np.ndarray:
         P = np.asarray(P, np.float64).reshape(len(P), len(names))

@@ -17,7 +17,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import hdao_diff.jax as hdj
-from hdao_diff import ACCEPT_FLOOR, NORMAL_PARAMS, Effects, ParameterError, from_unconstrained
+from hdao_diff import (
+    ACCEPT_FLOOR,
+    NORMAL_PARAMS,
+    QUALITIES,
+    Effects,
+    ParameterError,
+    from_unconstrained,
+)
 
 from ._options import LOSSES
 
@@ -227,7 +234,13 @@ def view_ao(
 ) -> jax.Array:
     """HDAO of one target with its declared effects only (JAX, unbatched): (H, W), or (N,) at
     a sampled target's pixels; `kernel` as `hdao_diff.jax.hdao` takes it (None: its own
-    choice)."""
+    choice).
+
+    Traced values are taken as given (`runtime_checks=False`): a target's arrays are checked
+    once, eagerly (`check_targets`), and the parameters come from an always-valid
+    parametrisation (`unpack`) or the fit's own tables. The fit's compiled solves and scorers
+    then hold no host callback, so JAX's persistent compilation cache keeps them between runs.
+    """
     kw: dict[str, Any] = {}
     if t.effects.normals:
         kw.update(
@@ -249,8 +262,18 @@ def view_ao(
         quality=quality,
         kernel_scale=kernel_scale,
         temperature=temperature,
+        runtime_checks=False,
         **kw,
     )
+
+
+def check_targets(targets: Sequence[Target]) -> None:
+    """The operator's checks of each target's depth, normals, mask and pixel sample, made now
+    (one eager evaluation each, at the lowest quality): compiled calls of `view_ao` do not
+    check them again."""
+    for t in targets:
+        kw = {} if t.normals is None else {"normals": t.normals}
+        hdj.hdao(t.z, quality=min(QUALITIES), mask=t.mask, pixels=t.pixels, **kw)
 
 
 def unpack(u: jax.Array, names: Sequence[str]) -> dict[str, jax.Array]:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -14,6 +17,7 @@ from fit.app import run_fit_buffers  # noqa: E402
 from fit.buffers import BufferError, load_view  # noqa: E402
 from fit.exr import write_exr  # noqa: E402
 from fit.hlsl import HLSL_NAMES, hlsl_constants  # noqa: E402
+from fit.baseline import hard_scorer, intensity_scorer  # noqa: E402
 from fit.objective import Target  # noqa: E402
 from fit.solve import fit, fit_many  # noqa: E402
 from tests.helpers import scenes  # noqa: E402
@@ -101,6 +105,48 @@ def test_bad_buffers_are_one_clear_error(tmp_path):
     with pytest.raises(BufferError, match="in pairs"):
         run_fit_buffers([d, d], [small], out=str(tmp_path / "o"))
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("broken", ["z", "normals", "pixels"])
+def test_scorers_check_their_targets_before_compiling(broken):
+    """The fit's compiled calls skip the op's run-time checks: a target's arrays are checked
+    when a scorer is made, with the op's own typed errors."""
+    from hdao_diff import HDAOError
+
+    z, n = _scene()
+    t = dict(z=z, ao=np.ones(z.shape, np.float32), weight=np.ones(z.shape, np.float32),
+             normals=n)
+    if broken == "z":
+        t["z"] = np.where(np.arange(z.size).reshape(z.shape) == 30, np.nan, z)
+    elif broken == "normals":
+        t["normals"] = np.where(np.arange(n.size).reshape(n.shape) == 7, np.inf, n)
+    else:
+        t.update(ao=np.ones(3, np.float32), weight=np.ones(3, np.float32),
+                 pixels=np.asarray([5, 4, 9], np.int32))
+    target = Target(**t)
+    names = ("reject_radius", "accept_radius", "intensity")
+    for make in (hard_scorer, intensity_scorer):
+        with pytest.raises(HDAOError, match=f"^{broken}: expected"):
+            make([target], names, KS, 1)
+
+
+@pytest.mark.slow  # a fit in a fresh process
+def test_cli_fit_keeps_its_compiled_solves_in_the_jax_cache(tmp_path):
+    """A second hdao-fit reuses the first one's compiles: the solve (`one`) and the scorers
+    (`score`) hold no host callback, which JAX's persistent cache would refuse to store."""
+    z, _ = _scene(20, 22)
+    d = _write(tmp_path, "d", Z=z)
+    r = _write(tmp_path, "r", AO=_reference(z))
+    argv = ["--depth", d, "--reference", r, "--quality", "1", "--kernel-scale", "1",
+            "--no-grid", "--no-progress", "--out", str(tmp_path / "o"),
+            "--cache", str(tmp_path / "c")]
+    code = "import sys; from fit.cli import fit_main; sys.exit(fit_main(sys.argv[1:]))"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    done = subprocess.run([sys.executable, "-c", code, *argv], cwd=root, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    kept = {f.split("-")[0] for f in os.listdir(tmp_path / "c" / "jax")}
+    assert {"jit_one", "jit_score"} <= kept, sorted(kept)
 
 
 def test_cli_own_buffers_errors_are_one_line(tmp_path, capsys):

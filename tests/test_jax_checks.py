@@ -42,10 +42,11 @@ def _z(dtype=np.float32):
     return jnp.asarray(1.0 + rng.random((H, W)), dtype)
 
 
-def _call(hdj, z, kernel, **params):
+def _call(hdj, z, kernel, runtime_checks=True, **params):
     p = {**GOOD, **params}
     return hdj.hdao(z, p["reject_radius"], p["accept_radius"], p["intensity"],
-                    kernel_scale=KS, temperature=p["temperature"], kernel=kernel)
+                    kernel_scale=KS, temperature=p["temperature"], kernel=kernel,
+                    runtime_checks=runtime_checks)
 
 
 @pytest.mark.parametrize("kernel", KERNELS)
@@ -109,3 +110,43 @@ def test_image_beyond_the_native_bounds_is_a_shape_error(hdj):
     z = jnp.ones((1, MAX_SIDE + 1), jnp.float32)
     with pytest.raises(ShapeError, match="texels per side"):
         _call(hdj, z, "native")
+
+
+def _lowered(hdj, kernel, runtime_checks):
+    """StableHLO of a jitted call whose depth, parameter and sample are all traced."""
+    run = jax.jit(lambda z, r, px: hdj.hdao(z, r, 0.003, 2.0, kernel_scale=KS, temperature=0.3,
+                                            kernel=kernel, pixels=px,
+                                            runtime_checks=runtime_checks))
+    return run.lower(_z(), jnp.float32(0.07), jnp.arange(5, dtype=jnp.int32)).as_text()
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_runtime_checks_are_the_only_host_callbacks(hdj, kernel):
+    """A run-time check is a host callback (which JAX's persistent compilation cache refuses
+    to store); without them the compiled call holds none."""
+    assert "callback" in _lowered(hdj, kernel, True)
+    assert "callback" not in _lowered(hdj, kernel, False)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_without_runtime_checks_concrete_values_are_still_checked(hdj, kernel):
+    with pytest.raises(ParameterError, match="reject_radius: expected > 0"):
+        _call(hdj, _z(), kernel, runtime_checks=False, reject_radius=-1.0)
+    z = _z().at[2, 3].set(jnp.nan)
+    with pytest.raises(Exception, match="z: expected no NaN"):
+        _call(hdj, z, kernel, runtime_checks=False)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_without_runtime_checks_a_traced_value_is_taken_as_given(hdj, kernel):
+    run = jax.jit(lambda v: _call(hdj, _z(), kernel, runtime_checks=False, reject_radius=v))
+    good = run(jnp.float32(GOOD["reject_radius"]))
+    assert jnp.array_equal(good, _call(hdj, _z(), kernel))
+    bad = run(jnp.float32(-1.0))  # no error: unspecified values, NaN on the native kernel
+    if kernel == "native":
+        assert bool(jnp.all(jnp.isnan(bad)))
+
+
+def test_runtime_checks_must_be_a_bool(hdj):
+    with pytest.raises(ParameterError, match="runtime_checks: expected True or False"):
+        _call(hdj, _z(), "plain", runtime_checks="no")

@@ -5,6 +5,7 @@ from __future__ import annotations
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from .. import _frontend
+from .._errors import ParameterError
 from .._params import DEFAULTS
 from . import _compiled, _inputs, _ops, _run
 
@@ -23,6 +24,7 @@ def hdao(
     temperature: float | Float[ArrayLike, ""] | None = None,
     kernel: str | None = None,
     pixels: Int[ArrayLike, " N"] | None = None,
+    runtime_checks: bool = True,
 ) -> Float[Array, "H W"] | Float[Array, " N"]:
     """HDAO ambient occlusion of one (H, W) camera-Z image; see `hdao_diff.torch.hdao` for the
     meaning of every argument (the same, unbatched: normals (3, H, W), mask (H, W)).
@@ -33,9 +35,19 @@ def hdao(
     concrete arrays and `eqx.error_if` run-time errors under `jit`. Unlike torch, `temperature`
     may also be a traced scalar, so a temperature schedule (the fit's continuation) reuses one
     compiled function.
+
+    `runtime_checks=False` drops the run-time checks of traced values (concrete ones are still
+    checked now), for a caller that guarantees them: a solver over an always-valid
+    parametrisation. A traced value out of its range then gives unspecified results (NaN on
+    the native kernel). A run-time check is a host callback, and JAX's persistent compilation
+    cache never stores a function holding one: without them a jitted caller's compile is kept
+    between processes.
     """
-    a = _frontend.prepare(_inputs, (), False, z, reject_radius, accept_radius, intensity, quality,
-                          kernel_scale, normals, normal_scale, accept_angle, mask, temperature,
-                          pixels)
+    if not isinstance(runtime_checks, bool):
+        raise ParameterError(f"runtime_checks: expected True or False, got {runtime_checks!r}")
+    with _inputs.runtime_checks(runtime_checks):
+        a = _frontend.prepare(_inputs, (), False, z, reject_radius, accept_radius, intensity,
+                              quality, kernel_scale, normals, normal_scale, accept_angle, mask,
+                              temperature, pixels)
     return _run.run_kernel(kernel, _ops, *a.args, gather_loop=_compiled.gather_loop,
                            **a.kwargs)

@@ -3,6 +3,9 @@ under jit) the operator and the module use (`_frontend.prepare`, `_module_config
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+from collections.abc import Iterator
 from typing import NamedTuple
 
 import equinox as eqx
@@ -14,6 +17,24 @@ from .._checks import bad_values, check_float, compute_dtype_name, compute_value
 from .._errors import NonFiniteError, ParameterError, ShapeError
 from .._frontend import check_pixel_values, pixel_rules
 from .._params import RANGES, check_param_value, check_temperature, in_range
+
+#: Whether traced values get run-time checks (`eqx.error_if`); `hdao(..., runtime_checks=False)`
+#: turns them off while it traces. Concrete values are checked whatever it holds.
+_RUNTIME_CHECKS = contextvars.ContextVar("hdao_runtime_checks", default=True)
+
+
+@contextlib.contextmanager
+def runtime_checks(on: bool) -> Iterator[None]:
+    """Within: traced values are checked at run time (`on`) or taken as given."""
+    token = _RUNTIME_CHECKS.set(bool(on))
+    try:
+        yield
+    finally:
+        _RUNTIME_CHECKS.reset(token)
+
+
+def _check_at_run_time() -> bool:
+    return _RUNTIME_CHECKS.get()
 
 
 def kind(a) -> str:
@@ -42,6 +63,8 @@ def no_nan(name: str, a, finite: bool = False):
     """
     bad, what = bad_values(jnp, a, finite)
     if is_traced(bad):
+        if not _check_at_run_time():
+            return a
         return eqx.error_if(a, bad.any(), f"{name}: expected {what}")
     if bool(bad.any()):
         raise NonFiniteError(f"{name}: expected {what}, found {int(bad.sum())} bad value(s)")
@@ -98,6 +121,8 @@ def checked(named: dict) -> dict:
     traced = {n: v for n, v in named.items() if isinstance(v, Traced)}
     if not traced:
         return named
+    if not _check_at_run_time():
+        return {**named, **{n: v.cast for n, v in traced.items()}}
     ok, msgs = [], []
     for n, v in traced.items():
         dt = v.cast.dtype
@@ -125,6 +150,8 @@ def pixel_index(p, n: int):
     """Flat pixel indices as a JAX array, their values checked (`_frontend.check_pixels`):
     now when concrete, at run time (one `eqx.branched_error_if`) when traced."""
     if is_traced(p):
+        if not _check_at_run_time():
+            return p
         rules = pixel_rules(jnp, p, n)
         bad = jnp.stack([fails for fails, _ in rules])
         return eqx.branched_error_if(p, bad.any(), jnp.argmax(bad), [m for _, m in rules])
