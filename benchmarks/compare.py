@@ -65,11 +65,11 @@ def report(a_paths: list[str], b_paths: list[str], tolerance: float) -> str:
     a, b = best(a_tabs), best(b_tabs)
     keys = sorted(set(a) & set(b))
     ratios = {k: b[k] / a[k] for k in keys}
-    out = [f"A: {', '.join(a_paths)}", f"B: {', '.join(b_paths)}", ""]
+    out = [f"- A: {', '.join(a_paths)}", f"- B: {', '.join(b_paths)}", ""]
     for side, tabs in (("A", a_tabs), ("B", b_tabs)):
         s = spread(tabs)
         if s is not None:
-            out.append(f"Run-to-run spread within {side} (largest max/min of a case): {s:.2f}x")
+            out.append(f"- Run-to-run spread within {side} (largest max/min of a case): {s:.2f}x")
     out += ["", f"{len(keys)} cases; B/A median {statistics.median(ratios.values()):.3f}, "
             f"range {min(ratios.values()):.3f} - {max(ratios.values()):.3f}; outside "
             f"1 +- {tolerance:g}: {sum(abs(r - 1) > tolerance for r in ratios.values())}", ""]
