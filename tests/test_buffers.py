@@ -14,10 +14,10 @@ pytest.importorskip("optimistix")
 
 import hdao_diff.jax as hdj  # noqa: E402
 from fit.app import run_fit_buffers  # noqa: E402
+from fit.baseline import hard_scorer, intensity_scorer  # noqa: E402
 from fit.buffers import BufferError, load_view  # noqa: E402
 from fit.exr import write_exr  # noqa: E402
 from fit.hlsl import HLSL_NAMES, hlsl_constants  # noqa: E402
-from fit.baseline import hard_scorer, intensity_scorer  # noqa: E402
 from fit.objective import Target  # noqa: E402
 from fit.solve import fit, fit_many  # noqa: E402
 from tests.helpers import scenes  # noqa: E402
