@@ -240,14 +240,16 @@ def _continue(group: list[_SolveState], sv: _Solve, names, temperatures, quality
     data = stack_targets([p.targets for p in group])
     noise = jnp.asarray([p.noise for p in group], jnp.float32)
     y = np.stack([np.stack([s.y for s in p.starts]) for p in group])  # (P, S, k)
+    # one scorer per problem for every stage (making one checks its targets)
+    scorers = [hard_scorer(p.targets, names, sv.kernel_scale, quality, loss, profile=True)
+               for p in group]
     bar = tqdm(temperatures, desc=f"fit scale {sv.kernel_scale[0]:g}",
                disable=progress is False, leave=False)
     for temp in bar:
         y_new, res, n, lossv = sv.run(data, jnp.asarray(y), jnp.float32(temp), noise)
         y_new, n, lossv = np.asarray(y_new), np.asarray(n), np.asarray(lossv)
         names_res = _result_names(res).reshape(n.shape)
-        for i, p in enumerate(group):
-            score = hard_scorer(p.targets, names, sv.kernel_scale, quality, loss, profile=True)
+        for i, (p, score) in enumerate(zip(group, scorers, strict=True)):
             live = [j for j, s in enumerate(p.starts) if s.last != "non_finite"]
             ok = [j for j in live if np.all(np.isfinite(y_new[i, j])) and np.isfinite(lossv[i, j])]
             rows = [_params_of(y_new[i, j], names) for j in ok]

@@ -33,10 +33,6 @@ def runtime_checks(on: bool) -> Iterator[None]:
         _RUNTIME_CHECKS.reset(token)
 
 
-def _check_at_run_time() -> bool:
-    return _RUNTIME_CHECKS.get()
-
-
 def kind(a) -> str:
     return np.dtype(a.dtype).kind if a.dtype != jnp.bfloat16 else "f"
 
@@ -63,7 +59,7 @@ def no_nan(name: str, a, finite: bool = False):
     """
     bad, what = bad_values(jnp, a, finite)
     if is_traced(bad):
-        if not _check_at_run_time():
+        if not _RUNTIME_CHECKS.get():
             return a
         return eqx.error_if(a, bad.any(), f"{name}: expected {what}")
     if bool(bad.any()):
@@ -121,7 +117,7 @@ def checked(named: dict) -> dict:
     traced = {n: v for n, v in named.items() if isinstance(v, Traced)}
     if not traced:
         return named
-    if not _check_at_run_time():
+    if not _RUNTIME_CHECKS.get():
         return {**named, **{n: v.cast for n, v in traced.items()}}
     ok, msgs = [], []
     for n, v in traced.items():
@@ -150,7 +146,7 @@ def pixel_index(p, n: int):
     """Flat pixel indices as a JAX array, their values checked (`_frontend.check_pixels`):
     now when concrete, at run time (one `eqx.branched_error_if`) when traced."""
     if is_traced(p):
-        if not _check_at_run_time():
+        if not _RUNTIME_CHECKS.get():
             return p
         rules = pixel_rules(jnp, p, n)
         bad = jnp.stack([fails for fails, _ in rules])
